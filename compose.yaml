@@ -1,0 +1,117 @@
+# The whole system on one host: the official Zenoh router, PostgreSQL and the
+# five services (one image, one command each). Configuration is by MM_* env vars.
+name: manipulation-manifolds
+
+x-service: &service
+  image: manipulation-manifolds:latest
+  build:
+    context: .
+    dockerfile: docker/Dockerfile
+  restart: unless-stopped
+  environment: &service-env
+    MM_BUS_CONNECT: tcp/router:7447
+    MM_STORE_URL: http://store:8070
+  depends_on: &service-deps
+    router:
+      condition: service_healthy
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    ports:
+      - "7447:7447"
+    healthcheck:
+      test: ["CMD-SHELL", "wget -q -O- http://127.0.0.1:8000/@/*/router >/dev/null || exit 1"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+
+  postgres:
+    image: postgres:16-alpine
+    environment:
+      POSTGRES_USER: manifolds
+      POSTGRES_PASSWORD: manifolds
+      POSTGRES_DB: manifolds
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U manifolds -d manifolds"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+
+  store:
+    <<: *service
+    command: ["python", "-m", "services.store"]
+    environment:
+      <<: *service-env
+      MM_STORE_HOST: 0.0.0.0
+      MM_STORE_PORT: "8070"
+      MM_STORE_DATABASE_URL: postgresql+psycopg://manifolds:manifolds@postgres:5432/manifolds
+      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+    ports:
+      - "8070:8070"
+    depends_on:
+      <<: *service-deps
+      postgres:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8070/healthz', timeout=2)"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+
+  physics:
+    <<: *service
+    command: ["python", "-m", "services.physics"]
+    environment:
+      <<: *service-env
+      MM_PHYSICS_SPEED: "1"
+    healthcheck:
+      <<: &alive-check
+        interval: 10s
+        timeout: 5s
+        retries: 6
+      test: ["CMD", "manifolds", "status", "--require", "physics"]
+
+  datasource:
+    <<: *service
+    command: ["python", "-m", "services.datasource"]
+    depends_on:
+      <<: *service-deps
+      physics:
+        condition: service_healthy
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "manifolds", "status", "--require", "datasource"]
+
+  trainer:
+    <<: *service
+    command: ["python", "-m", "services.trainer"]
+    environment:
+      <<: *service-env
+      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+    depends_on:
+      <<: *service-deps
+      store:
+        condition: service_healthy
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "manifolds", "status", "--require", "trainer"]
+
+  controller:
+    <<: *service
+    command: ["python", "-m", "services.controller"]
+    depends_on:
+      <<: *service-deps
+      store:
+        condition: service_healthy
+      physics:
+        condition: service_healthy
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "manifolds", "status", "--require", "controller"]
+
+volumes:
+  pgdata:

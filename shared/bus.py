@@ -1,0 +1,234 @@
+"""Opening Zenoh sessions and the small conventions every participant follows.
+
+This and the thin service entry points are the only places that import zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from shared import keys
+from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ErrorReply, Message, MessageError
+from shared.settings import BusSettings, RouterSettings
+
+log = logging.getLogger("mm.bus")
+
+
+class BusError(RuntimeError):
+    """The bus could not be reached or used; the message names the setting to fix."""
+
+
+def _base_config(mode: str, lease_ms: int) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    # Explicit wiring only: no multicast discovery, and no gossip (else clients
+    # behind the router would find each other and bypass it).
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    return conf
+
+
+def client_config(settings: BusSettings) -> zenoh.Config:
+    conf = _base_config("client", settings.lease_ms)
+    conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    conf.insert_json5("connect/timeout_ms", str(int(settings.connect_timeout_ms)))
+    conf.insert_json5("connect/exit_on_failure", "true")
+    return conf
+
+
+def router_config(settings: RouterSettings) -> zenoh.Config:
+    conf = _base_config("router", settings.lease_ms)
+    conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    conf.insert_json5("listen/exit_on_failure", "true")
+    return conf
+
+
+_log_initialised = False
+
+
+def _init_zenoh_log() -> None:
+    global _log_initialised
+    if not _log_initialised:
+        zenoh.init_log_from_env_or("error")
+        _log_initialised = True
+
+
+def open_session(settings: BusSettings | None = None) -> zenoh.Session:
+    """A client session connected to the router(s) named by ``MM_BUS_CONNECT``."""
+    settings = settings or BusSettings()
+    _init_zenoh_log()
+    try:
+        return zenoh.open(client_config(settings))
+    except zenoh.ZError as exc:
+        raise BusError(
+            f"cannot reach the Zenoh router at MM_BUS_CONNECT={','.join(settings.connect)} "
+            f"within {settings.connect_timeout_ms} ms (is `manifolds router` running?): "
+            f"{str(exc).split(' at ')[0]}"
+        ) from None
+
+
+def open_router(settings: RouterSettings | None = None) -> zenoh.Session:
+    """A Zenoh session in router mode listening on ``MM_ROUTER_LISTEN``."""
+    settings = settings or RouterSettings()
+    _init_zenoh_log()
+    try:
+        return zenoh.open(router_config(settings))
+    except zenoh.ZError as exc:
+        raise BusError(
+            f"cannot listen on MM_ROUTER_LISTEN={','.join(settings.listen)} "
+            f"(port in use?): {str(exc).split(' at ')[0]}"
+        ) from None
+
+
+# --- liveliness -------------------------------------------------------------------
+def declare_alive(session: zenoh.Session, service: str, instance: str) -> zenoh.LivelinessToken:
+    return session.liveliness().declare_token(keys.alive(service, instance))
+
+
+@dataclass(frozen=True, order=True)
+class Participant:
+    service: str
+    instance: str
+
+
+def live_participants(session: zenoh.Session, timeout_s: float = 1.0) -> list[Participant]:
+    found = set()
+    for reply in session.liveliness().get(keys.ALIVE_ALL, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            found.add(Participant(*keys.parse_alive(str(reply.ok.key_expr))))
+        except ValueError:
+            log.warning("ignoring malformed liveliness key %s", reply.ok.key_expr)
+    return sorted(found)
+
+
+def wait_alive(
+    session: zenoh.Session,
+    service: str,
+    instance: str | None = None,
+    timeout_s: float = 10.0,
+    poll_s: float = 0.1,
+) -> bool:
+    """Block until ``mm/alive/<service>/<instance or any>`` exists, or time out."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for p in live_participants(session, timeout_s=min(1.0, timeout_s)):
+            if p.service == service and (instance is None or p.instance == instance):
+                return True
+        time.sleep(poll_s)
+    return False
+
+
+# --- publishing and replying ---------------------------------------------------------
+def put_json(session: zenoh.Session, key: str, message: Message) -> None:
+    session.put(key, message.encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+def reply_json(query: zenoh.Query, message: Message, key: str | None = None) -> None:
+    query.reply(key or query.key_expr, message.encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+def reply_error(query: zenoh.Query, error: str, field: str | None = None) -> None:
+    query.reply_err(
+        ErrorReply(error=error, field=field).encode(), encoding=zenoh.Encoding.APPLICATION_JSON
+    )
+
+
+def hot_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Publisher for the joint-vector hot path: blocking (lossless), express, real-time."""
+    return session.declare_publisher(
+        key,
+        encoding=zenoh.Encoding(ENCODING_JOINTS),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+    )
+
+
+def json_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    return session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING_JSON))
+
+
+def query(
+    session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 10.0
+) -> bytes:
+    """One request/reply; raises BusError with the replier's error or on silence."""
+    replies = list(session.get(key, payload=payload, timeout=timeout_s))
+    if not replies:
+        raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
+    reply = replies[0]
+    if reply.ok is not None:
+        return reply.ok.payload.to_bytes()
+    raw = reply.err.payload.to_bytes()
+    try:
+        err = ErrorReply.decode(raw)
+        detail = f"{err.error}" + (f" (field: {err.field})" if err.field else "")
+    except MessageError:
+        detail = raw.decode(errors="replace")
+    raise BusError(f"{key} refused the request: {detail}")
+
+
+# --- counting bad input ------------------------------------------------------------
+class DropCounter:
+    """Counts rejected messages by reason; logs the first few of each and then every 100th."""
+
+    def __init__(self, logger: logging.Logger) -> None:
+        self._log = logger
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+
+    def drop(self, where: str, reason: str) -> None:
+        with self._lock:
+            self.counts[where] += 1
+            n = self.counts[where]
+        if n <= 5 or n % 100 == 0:
+            self._log.warning("dropped message on %s (%d so far): %s", where, n, reason)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+def decode_or_drop(
+    decode: Callable[[bytes], Any], payload: bytes, where: str, counter: DropCounter
+) -> Any | None:
+    try:
+        return decode(payload)
+    except MessageError as exc:
+        counter.drop(where, str(exc))
+    except Exception as exc:  # noqa: BLE001 - a bad payload must never kill a service
+        counter.drop(where, f"{type(exc).__name__}: {exc}")
+    return None
+
+
+# --- running until told to stop ------------------------------------------------------------
+@contextmanager
+def shutdown_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM, so ``with`` blocks close sessions on the way out."""
+    stop = threading.Event()
+    previous = {}
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+    try:
+        yield stop
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -1,0 +1,53 @@
+"""Message schemas and codecs: the one definition of what travels on the bus.
+
+Two encodings are used (docs/messages.md has the table):
+
+* hot path: a joint vector is raw little-endian float64, 24 values in the
+  order of :data:`shared.hand_model.JOINT_NAMES` (192 bytes);
+* control and query messages: UTF-8 JSON validated by pydantic models.
+
+Every decoder raises :class:`MessageError` (a ``ValueError``) with a short
+reason; services log it, count it and drop the message. Schemas live in one
+submodule per domain and are all re-exported here.
+"""
+
+from shared.messages.core import (
+    ENCODING_JOINTS,
+    ENCODING_JSON,
+    ENCODING_PNG,
+    JOINT_VECTOR_BYTES,
+    SCHEMA_VERSION,
+    ErrorReply,
+    FiniteFloat,
+    Joints,
+    JointTarget,
+    Message,
+    MessageError,
+    decode_joints,
+    decode_joints_any,
+    decode_json_object,
+    encode_joints,
+)
+from shared.messages.physics import FingertipContact, HandState
+from shared.messages.store import ManifoldAnnouncement
+
+__all__ = [
+    "ENCODING_JOINTS",
+    "ENCODING_JSON",
+    "ENCODING_PNG",
+    "JOINT_VECTOR_BYTES",
+    "SCHEMA_VERSION",
+    "ErrorReply",
+    "FingertipContact",
+    "FiniteFloat",
+    "HandState",
+    "JointTarget",
+    "Joints",
+    "ManifoldAnnouncement",
+    "Message",
+    "MessageError",
+    "decode_joints",
+    "decode_joints_any",
+    "decode_json_object",
+    "encode_joints",
+]

@@ -1,0 +1,119 @@
+"""Core codecs and the JSON message base class."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, ClassVar, Self
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError
+
+from shared.hand_model import N_JOINTS
+
+SCHEMA_VERSION = 1
+
+JOINT_VECTOR_DTYPE = np.dtype("<f8")
+JOINT_VECTOR_BYTES = N_JOINTS * JOINT_VECTOR_DTYPE.itemsize
+
+ENCODING_JOINTS = "application/octet-stream"
+ENCODING_JSON = "application/json"
+ENCODING_PNG = "image/png"
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False), Strict()]
+Joints = Annotated[list[FiniteFloat], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+
+
+class MessageError(ValueError):
+    """A payload that cannot be decoded into the expected message."""
+
+
+# --- hot path: joint vectors ----------------------------------------------------
+def encode_joints(q: Any) -> bytes:
+    """24 joint angles [rad] -> 192 bytes of little-endian float64."""
+    arr = np.asarray(q, dtype=JOINT_VECTOR_DTYPE)
+    if arr.shape != (N_JOINTS,):
+        raise MessageError(f"joint vector must have shape ({N_JOINTS},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise MessageError("joint vector contains NaN or infinity")
+    return arr.tobytes()
+
+
+def decode_joints(payload: bytes) -> np.ndarray:
+    """192 bytes of little-endian float64 -> (24,) float64 array (finite)."""
+    if len(payload) != JOINT_VECTOR_BYTES:
+        raise MessageError(
+            f"joint vector must be {JOINT_VECTOR_BYTES} bytes ({N_JOINTS} x float64 LE), "
+            f"got {len(payload)} bytes"
+        )
+    arr = np.frombuffer(payload, dtype=JOINT_VECTOR_DTYPE).astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise MessageError("joint vector contains NaN or infinity")
+    return arr
+
+
+def decode_joints_any(payload: bytes) -> np.ndarray:
+    """A joint vector sent raw or as JSON ``{"q": [...]}`` (for hand-typed clients).
+
+    JSON is recognised by content, since some clients (zenoh-cli put) send no
+    encoding; a raw float64 vector is never a valid JSON object.
+    """
+    stripped = payload.lstrip()
+    if stripped[:1] == b"{":
+        try:
+            return np.asarray(JointTarget.decode(payload).q, dtype=np.float64)
+        except MessageError:
+            if len(payload) != JOINT_VECTOR_BYTES:
+                raise
+    return decode_joints(payload)
+
+
+# --- JSON messages ----------------------------------------------------------------
+class Message(BaseModel):
+    """Base of every JSON message: strict, no unknown fields, finite floats."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=False)
+    kind: ClassVar[str] = "message"
+
+    def encode(self) -> bytes:
+        return self.model_dump_json().encode()
+
+    @classmethod
+    def decode(cls, payload: bytes | str) -> Self:
+        try:
+            return cls.model_validate_json(payload)
+        except ValidationError as exc:
+            raise MessageError(f"invalid {cls.__name__}: {_first_error(exc)}") from None
+
+
+def _first_error(exc: ValidationError) -> str:
+    errors = exc.errors(include_url=False, include_input=False)
+    parts = []
+    for err in errors[:3]:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "<body>"
+        parts.append(f"{loc}: {err.get('msg')}")
+    more = f" (+{len(errors) - 3} more)" if len(errors) > 3 else ""
+    return "; ".join(parts) + more
+
+
+def decode_json_object(payload: bytes | str) -> dict[str, Any]:
+    """Plain JSON object (for hand-written tools); MessageError on anything else."""
+    try:
+        value = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MessageError(f"payload is not JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise MessageError(f"payload must be a JSON object, got {type(value).__name__}")
+    return value
+
+
+class ErrorReply(Message):
+    """What a queryable answers (with ``reply_err``) to a request it refuses."""
+
+    error: str
+    field: str | None = None
+
+
+class JointTarget(Message):
+    """JSON form of a joint target, ``{"q": [24 floats]}`` [rad]."""
+
+    q: Joints

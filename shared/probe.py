@@ -1,0 +1,76 @@
+"""A trivial but real bus participant, used to check the wiring end to end.
+
+It declares ``mm/alive/probe/<instance>``, and echoes every joint vector it
+receives on ``mm/probe/<instance>/in`` to ``mm/probe/<instance>/out`` after
+decoding and re-encoding it with the hot-path codec. Bad payloads are counted
+and dropped.
+
+    python -m shared.probe --instance a
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+import zenoh
+
+from shared import keys
+from shared.bus import (
+    BusError,
+    DropCounter,
+    declare_alive,
+    decode_or_drop,
+    hot_publisher,
+    open_session,
+    shutdown_on_signals,
+)
+from shared.messages import decode_joints, encode_joints
+from shared.settings import BusSettings, SettingsError, load
+
+log = logging.getLogger("mm.probe")
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    parser = argparse.ArgumentParser(prog="python -m shared.probe", description=__doc__)
+    parser.add_argument("--instance", default=None, help="instance id (default MM_BUS_INSTANCE)")
+    args = parser.parse_args(argv)
+    try:
+        bus = load(BusSettings, **({"instance": args.instance} if args.instance else {}))
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    drops = DropCounter(log)
+    with shutdown_on_signals() as stop:
+        try:
+            session = open_session(bus)
+        except BusError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        with session:
+            out = hot_publisher(session, keys.probe_out(bus.instance))
+            sub = session.declare_subscriber(
+                keys.probe_in(bus.instance), zenoh.handlers.FifoChannel(256)
+            )
+            token = declare_alive(session, "probe", bus.instance)
+            log.info("probe %s alive", bus.instance)
+            while not stop.is_set():
+                sample = sub.try_recv()
+                if sample is None:
+                    stop.wait(0.002)
+                    continue
+                q = decode_or_drop(
+                    decode_joints, sample.payload.to_bytes(), str(sample.key_expr), drops
+                )
+                if q is not None:
+                    out.put(encode_joints(q))
+            token.undeclare()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""Settings shared by every process: the bus wiring and the base class.
+
+Each service has its own ``Settings`` class in ``services/<name>/settings.py``
+built on :class:`MMSettings`; every field is overridable by an environment
+variable ``MM_<GROUP>_<FIELD>``. The defaults serve a single machine.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated, Any, TypeVar
+
+from pydantic import Field, ValidationError, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+EndpointList = Annotated[list[str], NoDecode]
+
+
+def _split_endpoints(value: Any) -> Any:
+    """Accept ``"tcp/a:1,tcp/b:2"`` (env form) as well as a list."""
+    if isinstance(value, str):
+        value = [part.strip() for part in value.split(",") if part.strip()]
+    if isinstance(value, list):
+        for endpoint in value:
+            if not isinstance(endpoint, str) or "/" not in endpoint:
+                raise ValueError(f"endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+        if not value:
+            raise ValueError("at least one endpoint is required")
+    return value
+
+
+class MMSettings(BaseSettings):
+    """Base of all settings classes: ``MM_``-prefixed env vars, unknown vars ignored."""
+
+    model_config = SettingsConfigDict(env_prefix="MM_", extra="ignore", env_ignore_empty=True)
+
+
+class BusSettings(MMSettings):
+    """How a participant reaches the Zenoh router (``MM_BUS_*``)."""
+
+    model_config = SettingsConfigDict(env_prefix="MM_BUS_")
+
+    connect: EndpointList = Field(
+        default_factory=lambda: [DEFAULT_ENDPOINT],
+        description="router endpoint(s), comma-separated",
+    )
+    connect_timeout_ms: int = Field(default=3000, ge=100, le=600_000)
+    # A short link lease makes a frozen peer visible (liveliness) in about a second.
+    lease_ms: int = Field(default=1000, ge=200, le=60_000)
+    instance: str = Field(default="main", pattern=r"^[A-Za-z0-9_.\-]+$")
+
+    _split = field_validator("connect", mode="before")(_split_endpoints)
+
+
+class RouterSettings(MMSettings):
+    """The project's Zenoh router (``MM_ROUTER_*``)."""
+
+    model_config = SettingsConfigDict(env_prefix="MM_ROUTER_")
+
+    listen: EndpointList = Field(
+        default_factory=lambda: [DEFAULT_ENDPOINT],
+        description="listen endpoint(s), comma-separated",
+    )
+    lease_ms: int = Field(default=1000, ge=200, le=60_000)
+
+    _split = field_validator("listen", mode="before")(_split_endpoints)
+
+
+class StoreClientSettings(MMSettings):
+    """Where clients find the store's REST API (``MM_STORE_URL``)."""
+
+    model_config = SettingsConfigDict(env_prefix="MM_STORE_")
+
+    url: str = Field(default="http://127.0.0.1:8070", pattern=r"^https?://")
+    token: str | None = Field(default=None, description="bearer token for writes")
+    timeout_s: float = Field(default=10.0, gt=0, le=600)
+
+
+class SettingsError(SystemExit):
+    """Raised (exit code 2) when a setting is invalid; its message is one line."""
+
+
+S = TypeVar("S", bound=BaseSettings)
+
+
+def load(cls: type[S], **overrides: Any) -> S:
+    """Instantiate ``cls`` from the environment, failing with one clear line."""
+    try:
+        return cls(**overrides)
+    except ValidationError as exc:
+        prefix = cls.model_config.get("env_prefix", "")
+        err = exc.errors(include_url=False)[0]
+        field = str(err["loc"][0]) if err.get("loc") else "?"
+        variable = f"{prefix}{field}".upper()
+        raise SettingsError(f"invalid setting {variable}: {err['msg']}") from None
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print one line to stderr and exit (for CLI and service start-up errors)."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(code)

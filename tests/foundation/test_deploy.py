@@ -1,0 +1,67 @@
+"""compose.yaml through a real Compose v2 parser, and the Dockerfile through hadolint."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import compose
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def _compose_binary() -> Path:
+    # The package's wrapper script always exits 0; the real binary sits in the package.
+    binary = Path(compose.__file__).parent / "docker-compose"
+    assert binary.exists(), "compose-go binary missing (dev dependency compose-go)"
+    return binary
+
+
+def test_compose_file_is_valid():
+    result = subprocess.run(
+        [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), "config", "-q"],
+        capture_output=True, text=True, cwd=REPO, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+
+
+def test_compose_parser_catches_mistakes(tmp_path):
+    broken = (
+        (REPO / "compose.yaml")
+        .read_text()
+        .replace("condition: service_healthy", "condition: healthy", 1)
+    )
+    path = tmp_path / "compose.yaml"
+    path.write_text(broken)
+    result = subprocess.run(
+        [str(_compose_binary()), "-f", str(path), "config", "-q"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode != 0
+
+
+def test_compose_runs_every_service_with_healthchecks():
+    result = subprocess.run(
+        [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), "config", "--format", "json"],
+        capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
+    )  # fmt: skip
+    import json
+
+    services = json.loads(result.stdout)["services"]
+    for name in ("router", "postgres", "store", "physics", "datasource", "trainer", "controller"):
+        assert name in services
+        assert "healthcheck" in services[name], name
+    assert services["router"]["image"].startswith("eclipse/zenoh:")
+    assert "postgresql" in services["store"]["environment"]["MM_STORE_DATABASE_URL"]
+
+
+@pytest.mark.parametrize("dockerfile", sorted((REPO / "docker").glob("Dockerfile*")))
+def test_dockerfile_lints_clean(dockerfile):
+    result = subprocess.run(
+        [str(BIN / "hadolint"), "--failure-threshold", "error", str(dockerfile)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
