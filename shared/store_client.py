@@ -1,0 +1,263 @@
+"""A small client of the store's REST API (used by the trainer and the controller).
+
+::
+
+    with StoreClient() as store:                 # MM_STORE_URL, MM_STORE_TOKEN
+        created = store.upload("cap", model, task="cap-turning", method="paper")
+        postures = store.evaluate("cap", [[0.3, 2.5]])
+        latent, residuals = store.project("cap", postures)
+        model = store.load_model("cap")          # a shared.ukr.UKR
+
+Every failure raises a :class:`StoreError` subclass whose message says what to
+fix: :class:`StoreUnavailable` (cannot connect), :class:`StoreNotFound` (404),
+:class:`StoreAuthError` (401), :class:`StoreRequestError` (422 and other 4xx),
+:class:`StoreServerError` (5xx).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import httpx
+import numpy as np
+
+from shared.settings import StoreClientSettings
+
+__all__ = [
+    "StoreAuthError",
+    "StoreClient",
+    "StoreError",
+    "StoreNotFound",
+    "StoreRequestError",
+    "StoreServerError",
+    "StoreUnavailable",
+]
+
+
+class StoreError(RuntimeError):
+    """Any failure talking to the store; ``status`` is the HTTP status (None if none)."""
+
+    def __init__(self, message: str, status: int | None = None, detail: Any = None):
+        super().__init__(message)
+        self.status = status
+        self.detail = detail
+
+
+class StoreUnavailable(StoreError):
+    """The store did not answer (not running, wrong MM_STORE_URL, timeout)."""
+
+
+class StoreNotFound(StoreError):
+    """No manifold of that name, or no such version (404)."""
+
+
+class StoreAuthError(StoreError):
+    """The store refused the token (401): set MM_STORE_TOKEN to the store's token."""
+
+
+class StoreRequestError(StoreError):
+    """The store rejected the request (422, 413, 409, ...)."""
+
+
+class StoreServerError(StoreError):
+    """The store failed (5xx), e.g. a stored array that fails its checksum."""
+
+
+def _detail_text(detail: Any) -> str:
+    if isinstance(detail, list):
+        parts = []
+        for err in detail[:3]:
+            if isinstance(err, dict):
+                loc = ".".join(str(p) for p in err.get("loc", ()))
+                parts.append(f"{loc}: {err.get('msg')}" if loc else str(err.get("msg")))
+            else:
+                parts.append(str(err))
+        return "; ".join(parts)
+    return str(detail)
+
+
+class StoreClient:
+    """Synchronous client; a context manager (or call :meth:`close`)."""
+
+    def __init__(
+        self,
+        settings: StoreClientSettings | None = None,
+        *,
+        url: str | None = None,
+        token: str | None = None,
+        timeout_s: float | None = None,
+        transport: httpx.BaseTransport | None = None,
+    ):
+        settings = settings or StoreClientSettings()
+        self.url = (url or settings.url).rstrip("/")
+        self.token = token if token is not None else settings.token
+        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        self._http = httpx.Client(
+            base_url=self.url,
+            headers=headers,
+            timeout=timeout_s or settings.timeout_s,
+            transport=transport,
+        )
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> StoreClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- plumbing -------------------------------------------------------------------
+    def _request(self, method: str, path: str, **kw: Any) -> httpx.Response:
+        try:
+            response = self._http.request(method, path, **kw)
+        except httpx.TimeoutException as exc:
+            raise StoreUnavailable(
+                f"the store at MM_STORE_URL={self.url} did not answer {method} {path} in time: {exc}"
+            ) from None
+        except httpx.TransportError as exc:
+            raise StoreUnavailable(
+                f"cannot reach the store at MM_STORE_URL={self.url} "
+                f"(is `python -m services.store` running?): {exc}"
+            ) from None
+        if response.is_success:
+            return response
+        try:
+            detail = response.json().get("detail")
+        except (ValueError, AttributeError):
+            detail = response.text[:300]
+        text = f"store: {method} {path} -> {response.status_code}: {_detail_text(detail)}"
+        status = response.status_code
+        if status == 404:
+            raise StoreNotFound(text, status, detail)
+        if status == 401:
+            hint = "" if self.token else " (MM_STORE_TOKEN is not set)"
+            raise StoreAuthError(text + hint, status, detail)
+        if status >= 500:
+            raise StoreServerError(text, status, detail)
+        raise StoreRequestError(text, status, detail)
+
+    @staticmethod
+    def _version(version: int | None) -> dict[str, int]:
+        return {} if version is None else {"version": int(version)}
+
+    # --- reading ------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        return self._request("GET", "/healthz").json()
+
+    def list(self, *, task: str | None = None, offset: int = 0, limit: int = 50) -> dict[str, Any]:
+        """One page: ``{"items": [...], "total", "offset", "limit"}``."""
+        params: dict[str, Any] = {"offset": offset, "limit": limit}
+        if task is not None:
+            params["task"] = task
+        return self._request("GET", "/manifolds", params=params).json()
+
+    def list_all(self, *, task: str | None = None) -> list[dict[str, Any]]:
+        """Every manifold (latest versions), across pages."""
+        items: list[dict[str, Any]] = []
+        while True:
+            page = self.list(task=task, offset=len(items), limit=500)
+            items.extend(page["items"])
+            if not page["items"] or len(items) >= page["total"]:
+                return items
+
+    def get(self, name: str, version: int | None = None, *, arrays: bool = True) -> dict[str, Any]:
+        """A version as JSON (``latent``/``postures`` lists unless ``arrays=False``)."""
+        params = {**self._version(version), "arrays": str(arrays).lower()}
+        return self._request("GET", f"/manifolds/{name}", params=params).json()
+
+    def download_model(self, name: str, version: int | None = None) -> bytes:
+        """The serialised model file (``UKR.to_bytes()``, .npz)."""
+        return self._request(
+            "GET",
+            f"/manifolds/{name}",
+            params=self._version(version),
+            headers={"Accept": "application/octet-stream"},
+        ).content
+
+    def load_model(self, name: str, version: int | None = None) -> Any:
+        """The fitted :class:`shared.ukr.UKR`."""
+        from shared.ukr import UKR
+
+        return UKR.from_bytes(self.download_model(name, version))
+
+    def figure(self, name: str, kind: str = "latent", version: int | None = None) -> bytes:
+        """PNG bytes of ``latent`` (Fig. 3) or ``grid`` (Fig. 4)."""
+        if kind not in ("latent", "grid"):
+            raise ValueError(f"figure kind must be 'latent' or 'grid', got {kind!r}")
+        return self._request(
+            "GET", f"/manifolds/{name}/figures/{kind}.png", params=self._version(version)
+        ).content
+
+    # --- computing -----------------------------------------------------------------------
+    def evaluate(self, name: str, latent: Any, version: int | None = None) -> np.ndarray:
+        """Postures (m, D) at latent points (m, q)."""
+        X = np.atleast_2d(np.asarray(latent, dtype=np.float64))
+        body = self._request(
+            "POST",
+            f"/manifolds/{name}/evaluate",
+            params=self._version(version),
+            json={"latent": X.tolist()},
+        ).json()
+        return np.asarray(body["postures"], dtype=np.float64)
+
+    def project(
+        self, name: str, postures: Any, version: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(latent (m, q), residuals (m,)) of postures (m, D)."""
+        Y = np.atleast_2d(np.asarray(postures, dtype=np.float64))
+        body = self._request(
+            "POST",
+            f"/manifolds/{name}/project",
+            params=self._version(version),
+            json={"postures": Y.tolist()},
+        ).json()
+        return (
+            np.asarray(body["latent"], dtype=np.float64),
+            np.asarray(body["residuals"], dtype=np.float64),
+        )
+
+    def trajectory(
+        self,
+        name: str,
+        *,
+        radius: float | None = None,
+        steps: int = 100,
+        version: int | None = None,
+    ) -> dict[str, Any]:
+        """One movement cycle at a fixed radius; ``latent``/``postures`` as numpy arrays."""
+        params: dict[str, Any] = {"steps": int(steps), **self._version(version)}
+        if radius is not None:
+            params["radius"] = float(radius)
+        body = self._request("GET", f"/manifolds/{name}/trajectory", params=params).json()
+        for key in ("time", "latent", "postures"):
+            body[key] = np.asarray(body[key], dtype=np.float64)
+        return body
+
+    # --- writing -------------------------------------------------------------------------
+    def upload(
+        self,
+        name: str,
+        model: Any,
+        *,
+        task: str = "cap-turning",
+        method: str = "paper",
+        metrics: dict[str, float] | None = None,
+    ) -> dict[str, Any]:
+        """Store ``model`` (a fitted UKR or its ``to_dict()``) as the next version of ``name``.
+
+        Returns ``{"name", "version", "task", "method", "created_at"}``.
+        """
+        document = model if isinstance(model, dict) else model.to_dict()
+        body = {
+            "name": name,
+            "task": task,
+            "method": method,
+            "model": document,
+            "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+        }
+        return self._request("POST", "/manifolds", json=body).json()
+
+    def delete_version(self, name: str, version: int) -> None:
+        self._request("DELETE", f"/manifolds/{name}/versions/{int(version)}")
