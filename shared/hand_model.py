@@ -175,3 +175,26 @@ def validate_posture(q: object) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError("posture contains NaN or infinity")
     return arr
+
+
+# A target may overshoot a joint range a little (it is clamped); beyond this it is
+# treated as garbage and refused (e.g. random bytes that happen to be 192 long).
+TARGET_RANGE_TOLERANCE = 0.5  # [rad]
+
+
+def check_target(q: object, tolerance: float = TARGET_RANGE_TOLERANCE) -> np.ndarray:
+    """A validated (24,) target: finite and within the ranges +- ``tolerance`` [rad].
+
+    Raises ValueError naming the first offending joint.
+    """
+    arr = validate_posture(q)
+    lo = JOINT_RANGES[:, 0] - tolerance
+    hi = JOINT_RANGES[:, 1] + tolerance
+    bad = np.flatnonzero((arr < lo) | (arr > hi))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"{JOINT_NAMES[i]} = {arr[i]:.6g} rad is outside its range "
+            f"[{JOINT_RANGES[i, 0]:g}, {JOINT_RANGES[i, 1]:g}] by more than {tolerance:g} rad"
+        )
+    return arr

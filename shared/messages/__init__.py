@@ -28,8 +28,20 @@ from shared.messages.core import (
     decode_json_object,
     encode_joints,
 )
-from shared.messages.physics import FingertipContact, HandState
+from shared.messages.physics import (
+    FingertipContact,
+    HandState,
+    PhysicsEvent,
+    PhysicsInfo,
+    RenderRequest,
+    RequestError,
+    ResetRequest,
+    SceneDescription,
+    StepReply,
+    StepRequest,
+)
 from shared.messages.store import ManifoldAnnouncement
+from shared.messages.trainer import DemoSequence, TrainProgress, TrainReply, TrainRequest
 
 __all__ = [
     "ENCODING_JOINTS",
@@ -37,6 +49,7 @@ __all__ = [
     "ENCODING_PNG",
     "JOINT_VECTOR_BYTES",
     "SCHEMA_VERSION",
+    "DemoSequence",
     "ErrorReply",
     "FingertipContact",
     "FiniteFloat",
@@ -44,8 +57,19 @@ __all__ = [
     "JointTarget",
     "Joints",
     "ManifoldAnnouncement",
+    "PhysicsEvent",
+    "PhysicsInfo",
+    "RenderRequest",
+    "RequestError",
+    "ResetRequest",
+    "SceneDescription",
+    "StepReply",
+    "StepRequest",
     "Message",
     "MessageError",
+    "TrainProgress",
+    "TrainReply",
+    "TrainRequest",
     "decode_joints",
     "decode_joints_any",
     "decode_json_object",

@@ -1,16 +1,66 @@
-"""Physics messages: hand state, scene reset, info, render and lockstep step."""
+"""Physics messages: hand state, scene reset, info, render, lockstep step and events.
+
+Units: angles [rad], times [s], forces [N], torques [N m], lengths as named
+(``*_cm`` in centimetres, otherwise metres). docs/messages.md has the key table.
+"""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Any, Literal, Self
 
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from shared.hand_model import FINGERTIPS
-from shared.messages.core import FiniteFloat, Joints, Message
+from shared.messages.core import FiniteFloat, Joints, Message, MessageError
+
+# Bounds repeated from shared.scene (which imports mujoco; messages must not).
+# tests/physics checks that both agree.
+CAP_RADIUS_CM_RANGE = (1.0, 4.0)
+CAP_HEIGHT_CM_RANGE = (0.5, 4.0)
+FRICTION_TORQUE_RANGE = (0.0, 0.5)
+DAMPING_RANGE = (0.0, 0.5)
+CAMERAS = ("front", "side", "top", "closeup", "thumb")
+MAX_STEP_TARGETS = 5000
+MAX_STEPS_PER_TARGET = 5000
+
+Camera = Literal["front", "side", "top", "closeup", "thumb"]
+Tip = Literal["ff", "mf", "rf", "lf", "th"]
 
 
-# --- physics ------------------------------------------------------------------------
+class RequestError(MessageError):
+    """A request that fails validation; ``field`` names the offending field (or None)."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class Request(Message):
+    """Base of the physics requests: decoding names the first bad field."""
+
+    @classmethod
+    def parse(cls, payload: bytes | str | None) -> Self:
+        """Decode a request; an empty payload means "all defaults"."""
+        if payload is None:
+            payload = b"{}"
+        if isinstance(payload, str):
+            payload = payload.encode()
+        if not payload.strip():
+            payload = b"{}"
+        try:
+            return cls.model_validate_json(payload)
+        except ValidationError as exc:
+            err = exc.errors(include_url=False, include_input=False)[0]
+            loc = [str(p) for p in err.get("loc", ())]
+            field = ".".join(loc) or None
+            if err.get("type") == "json_invalid":
+                raise RequestError(f"request is not valid JSON: {err.get('msg')}") from None
+            if err.get("type") == "model_type":
+                raise RequestError("request must be a JSON object") from None
+            raise RequestError(f"{field or '<body>'}: {err.get('msg')}", field) from None
+
+
+# --- state ----------------------------------------------------------------------------
 class FingertipContact(Message):
     touching: bool
     force: FiniteFloat = Field(ge=0.0, description="normal force on the cap [N]")
@@ -23,7 +73,117 @@ class HandState(Message):
     q: Joints = Field(description="24 joint angles [rad], JOINT_NAMES order")
     cap_angle: FiniteFloat = Field(description="cap angle [rad], unwrapped")
     cap_velocity: FiniteFloat = Field(description="cap angular velocity [rad/s]")
-    contacts: dict[Literal["ff", "mf", "rf", "lf", "th"], FingertipContact]
+    contacts: dict[Tip, FingertipContact]
 
     def touching(self) -> dict[str, bool]:
         return {tip: self.contacts[tip].touching for tip in FINGERTIPS if tip in self.contacts}
+
+
+# --- reset ------------------------------------------------------------------------------
+class ResetRequest(Request):
+    """``mm/physics/<hand>/reset`` request: a new scene (omitted fields take defaults)."""
+
+    cap_radius_cm: Annotated[
+        FiniteFloat, Field(ge=CAP_RADIUS_CM_RANGE[0], le=CAP_RADIUS_CM_RANGE[1])
+    ] = 2.5
+    cap_height_cm: Annotated[
+        FiniteFloat, Field(ge=CAP_HEIGHT_CM_RANGE[0], le=CAP_HEIGHT_CM_RANGE[1])
+    ] = 1.5
+    friction_torque: Annotated[
+        FiniteFloat,
+        Field(ge=FRICTION_TORQUE_RANGE[0], le=FRICTION_TORQUE_RANGE[1], description="[N m]"),
+    ] = 0.01
+    damping: Annotated[
+        FiniteFloat,
+        Field(ge=DAMPING_RANGE[0], le=DAMPING_RANGE[1], description="[N m s/rad]"),
+    ] = 0.002
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
+    q: Joints | None = Field(
+        default=None, description="initial posture [rad] (default: the open posture)"
+    )
+
+
+class SceneDescription(Message):
+    """Reply of ``reset`` (and part of ``info``): the scene as built."""
+
+    cap_radius_cm: FiniteFloat
+    cap_height_cm: FiniteFloat
+    friction_torque: FiniteFloat
+    damping: FiniteFloat
+    seed: int | None
+    timestep: FiniteFloat = Field(description="[s]")
+    cap_centre: list[FiniteFloat] = Field(description="world position of the cap centre [m]")
+    neck_radius: FiniteFloat = Field(description="[m]")
+    palm_position: list[FiniteFloat] = Field(description="palm origin [m]")
+    cameras: list[str]
+    t: FiniteFloat = Field(description="simulation time after the reset [s] (0)")
+
+
+# --- info ---------------------------------------------------------------------------------
+class ClockStats(Message):
+    clock: Literal["realtime", "lockstep"]
+    speed: FiniteFloat = Field(description="requested speed factor (sim s per wall s)")
+    achieved_speed: FiniteFloat | None = Field(description="measured over the last report window")
+    state_rate_hz: FiniteFloat = Field(description="state publish rate [1/s of sim time]")
+    achieved_state_rate_hz: FiniteFloat | None = Field(description="[1/s of wall time]")
+    overruns: int = Field(description="times the loop fell behind and re-anchored its clock")
+    steps: int = Field(description="simulation steps since start")
+
+
+class PhysicsInfo(Message):
+    """Reply of ``mm/physics/<hand>/info``."""
+
+    hand: str
+    joint_names: list[str]
+    joint_ranges: list[list[FiniteFloat]] = Field(description="[[lo, hi] rad] per joint")
+    actuated_joints: list[str]
+    fingertips: list[str]
+    timestep: FiniteFloat = Field(description="[s]")
+    control_steps: int = Field(description="simulation steps per state period")
+    watchdog_s: FiniteFloat = Field(description="hold posture after this long without targets")
+    clock: ClockStats
+    scene: SceneDescription
+    target: Joints = Field(description="the target in force [rad] (clamped to ranges)")
+    rejected_targets: int = Field(description="target payloads refused since start")
+    blowups: int = Field(description="numerical blow-ups recovered from since start")
+
+
+# --- render ---------------------------------------------------------------------------------
+class RenderRequest(Request):
+    """``mm/physics/<hand>/render`` request; the reply is a PNG (``image/png``)."""
+
+    camera: Camera = "closeup"
+    width: Annotated[int, Field(ge=16, le=1280)] = 640
+    height: Annotated[int, Field(ge=16, le=960)] = 480
+
+
+# --- lockstep -------------------------------------------------------------------------------
+class StepRequest(Request):
+    """``mm/physics/<hand>/step``: advance under the given targets and reply with states.
+
+    Each target in ``targets`` is applied in turn and held for ``n_steps``
+    simulation steps; one state is returned per target. With no targets the
+    last target is held for ``n_steps`` and one state is returned.
+    """
+
+    targets: Annotated[list[Joints], Field(max_length=MAX_STEP_TARGETS)] = Field(
+        default_factory=list
+    )
+    n_steps: Annotated[int, Field(ge=1, le=MAX_STEPS_PER_TARGET)] = 2
+
+
+class StepReply(Message):
+    states: list[HandState]
+    blowup: bool = Field(
+        default=False, description="a numerical blow-up reset the scene during this request"
+    )
+
+
+# --- events ---------------------------------------------------------------------------------
+class PhysicsEvent(Message):
+    """Published on ``mm/physics/<hand>/events`` (JSON)."""
+
+    event: Literal["ready", "reset", "blowup", "watchdog", "resumed", "overrun"]
+    t: FiniteFloat = Field(description="simulation time [s]")
+    message: str
+    detail: dict[str, Any] = Field(default_factory=dict)

@@ -1,0 +1,58 @@
+"""Datasource speed: recording time per sequence through the physics service (lockstep).
+
+Starts a router and a lockstep physics service, then records one scripted
+sequence per default radius with the bus client the datasource uses
+(``BusPhysics``): IK for the seeded variation, lead-in and one cycle of
+~550 targets x 2 steps, sampled to 30-45 postures.
+
+Run: ``make bench`` or ``.venv/bin/python -m bench.run_all datasource``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from bench.bench_physics import _free_port, _proc
+
+
+def main() -> None:
+    from services.datasource import recorder as rec
+    from services.datasource.physics_client import BusPhysics
+    from shared import bus
+    from shared.messages.demos import DEFAULT_RADII_CM
+    from shared.settings import BusSettings
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    base.update(MM_ROUTER_LISTEN=endpoint, MM_BUS_CONNECT=endpoint, PYTHONUNBUFFERED="1")
+    env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="bench")
+    rows = []
+    with (
+        _proc("shared.commands.router", base, "router ready"),
+        _proc("services.physics", env, "physics ready"),
+        bus.open_session(BusSettings(connect=[endpoint])) as session,
+    ):
+        physics = BusPhysics(session, "bench")
+        physics.check()
+        t_all = time.perf_counter()
+        for sid, radius in enumerate(DEFAULT_RADII_CM):
+            r = rec.record_scripted(physics, radius, sid, seed=0)
+            rows.append((radius, r))
+        total = time.perf_counter() - t_all
+    print("| radius [cm] | time [s] | attempts | s per attempt | postures | cap turned [deg] |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for radius, r in rows:
+        n = len(r.attempts)
+        print(
+            f"| {radius:.1f} | {r.seconds:.2f} | {n} | {r.seconds / n:.2f} | "
+            f"{len(r.sequence)} | {r.sequence.turned_deg:.1f} |"
+        )
+    print(
+        f"\n{len(rows)} sequences in {total:.1f} s: {total / len(rows):.2f} s per sequence "
+        f"(the default 25-sequence dataset: ~{25 * total / len(rows):.0f} s)"
+    )
+
+
+if __name__ == "__main__":
+    main()

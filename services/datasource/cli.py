@@ -1,0 +1,164 @@
+"""``manifolds record``: record a demonstration dataset through the physics service.
+
+Needs the router and a physics service in lockstep for the datasource's hand::
+
+    manifolds router &
+    MM_PHYSICS_CLOCK=lockstep python -m services.physics &
+    manifolds record --out data/demos.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+
+from services.datasource import glove
+from services.datasource import recorder as rec
+from services.datasource.physics_client import BusPhysics
+from services.datasource.settings import DatasourceSettings
+from shared import bus
+from shared.dataset import Dataset, DatasetError
+from shared.messages.demos import DEFAULT_RADII_CM, RADIUS_RANGE_CM
+from shared.settings import BusSettings, load
+
+HELP = "record cap-turning demonstrations (scripted or from a glove log) into a dataset file"
+log = logging.getLogger("mm.datasource")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--radii",
+        type=float,
+        nargs="+",
+        default=list(DEFAULT_RADII_CM),
+        metavar="CM",
+        help=f"cap radii [cm], {RADIUS_RANGE_CM[0]}-{RADIUS_RANGE_CM[1]} (default: 1.5 2.0 2.5 3.0 3.5)",
+    )
+    parser.add_argument("--sequences", type=int, default=5, help="sequences per radius (5)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every variation (0)")
+    parser.add_argument(
+        "--from-glove",
+        nargs="+",
+        metavar="LOG",
+        help="replay glove log(s) (.csv or .jsonl) instead of the scripted demonstrator",
+    )
+    parser.add_argument("--calibration", help="glove calibration file (JSON), with --from-glove")
+    parser.add_argument(
+        "--radius", type=float, default=2.5, help="cap radius [cm] for --from-glove (2.5)"
+    )
+    parser.add_argument(
+        "--samples", type=int, default=40, help="postures per replayed glove sequence (40)"
+    )
+    parser.add_argument("--out", required=True, help="dataset file to write (.npz)")
+
+
+def _validate(args: argparse.Namespace) -> str | None:
+    lo, hi = RADIUS_RANGE_CM
+    radii = [args.radius] if args.from_glove else args.radii
+    for r in radii:
+        if not lo <= r <= hi:
+            return f"radius {r} cm is outside the supported range {lo}-{hi} cm"
+    if args.sequences < 1 or args.sequences > 50:
+        return "--sequences must be within 1-50"
+    if args.seed < 0:
+        return "--seed must be non-negative"
+    if args.from_glove and not args.calibration:
+        return "--from-glove needs --calibration FILE"
+    if args.calibration and not args.from_glove:
+        return "--calibration is only used with --from-glove"
+    if not 2 <= args.samples <= 10_000:
+        return "--samples must be within 2-10000"
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    problem = _validate(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    settings = load(DatasourceSettings)
+    # Read the glove inputs before touching the bus: bad files fail fast.
+    logs, calibration = [], None
+    if args.from_glove:
+        try:
+            calibration = glove.Calibration.load(args.calibration)
+            logs = [glove.read_log(p) for p in args.from_glove]
+        except glove.GloveError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    t0 = time.perf_counter()
+    try:
+        with bus.open_session(load(BusSettings)) as session:
+            physics = BusPhysics(session, settings.hand, settings.step_timeout_s)
+            physics.check()
+            if calibration is not None:
+                dataset = _replay(physics, logs, calibration, args)
+                rows = dataset.summary()
+            else:
+                total = len(args.radii) * args.sequences
+
+                def progress(r: rec.Recorded) -> None:
+                    s = r.sequence
+                    print(
+                        f"[{s.sequence_id + 1}/{total}] r={s.radius_cm:.2f} cm: "
+                        f"{len(s)} postures, cap +{s.turned_deg:.1f} deg, "
+                        f"{len(r.attempts)} attempt(s), {r.seconds:.1f} s",
+                        flush=True,
+                    )
+
+                dataset, recorded = rec.record_dataset(
+                    physics,
+                    args.radii,
+                    args.sequences,
+                    args.seed,
+                    settings.min_turn_deg,
+                    settings.max_attempts,
+                    on_sequence=progress,
+                )
+                rows = rec.summary_rows(dataset, recorded)
+    except (bus.BusError, rec.RecordError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        path = dataset.save(args.out)
+    except (OSError, DatasetError) as exc:
+        print(f"error: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 1
+    print()
+    print(rec.format_table(rows))
+    print(f"\nwrote {path}: {len(dataset.sequences)} sequences in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _replay(
+    physics: BusPhysics,
+    logs: list[glove.GloveLog],
+    calibration: glove.Calibration,
+    args: argparse.Namespace,
+) -> Dataset:
+    sequences = []
+    for i, lg in enumerate(logs):
+        q = calibration.apply(lg.sensors)
+        targets = glove.resample(lg.t, q, rec.demo.CONTROL_RATE_HZ)
+        seq = rec.replay_targets(physics, args.radius, targets, i, args.samples)
+        print(
+            f"[{i + 1}/{len(logs)}] {lg.source}: {len(seq)} postures, cap {seq.turned_deg:+.1f} deg",
+            flush=True,
+        )
+        sequences.append(seq)
+    return Dataset(sequences, seed=None, demonstrator_version="glove-replay-1", created="")
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    parser = argparse.ArgumentParser(prog="manifolds record", description=HELP)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

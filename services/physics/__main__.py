@@ -1,0 +1,209 @@
+"""``python -m services.physics``: the physics service's Zenoh wiring (logic in ``sim``).
+
+Reads ``MM_PHYSICS_*`` and ``MM_BUS_*``, opens a client session, subscribes the
+hand target (the newest good target wins), serves reset / info /
+render / step (one FifoChannel loop thread each; render owns the GL context),
+publishes the state and events, declares ``mm/alive/physics/<instance>`` once
+ready, and runs until SIGINT/SIGTERM. Targets are validated in the subscriber
+callback into a pending slot (see ``PhysicsCore.on_target``). ``--viewer`` also opens MuJoCo's
+interactive viewer (needs a display).
+"""
+
+from __future__ import annotations
+
+import os
+
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # headless; before the first ``import mujoco``
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import zenoh  # noqa: E402
+
+from services.physics.settings import PhysicsSettings  # noqa: E402
+from services.physics.sim import PhysicsCore  # noqa: E402
+from shared import keys  # noqa: E402
+from shared.bus import (  # noqa: E402
+    BusError,
+    declare_alive,
+    json_publisher,
+    open_session,
+    reply_error,
+    shutdown_on_signals,
+)
+from shared.messages import ENCODING_JSON, ENCODING_PNG, RequestError  # noqa: E402
+from shared.settings import BusSettings, SettingsError, load  # noqa: E402
+
+log = logging.getLogger("mm.physics")
+
+
+def _serve(
+    queryable: zenoh.Queryable,
+    handler: Callable[[bytes | None], bytes],
+    encoding: str,
+    name: str,
+    finally_: Callable[[], None] | None = None,
+) -> None:
+    """Answer queries one at a time until the session closes."""
+    try:
+        while True:
+            try:
+                query = queryable.recv()
+            except zenoh.ZError:
+                return  # channel closed: the session is shutting down
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                try:
+                    reply = handler(payload)
+                except RequestError as exc:
+                    log.warning("%s request refused: %s", name, exc)
+                    reply_error(query, str(exc), exc.field)
+                    continue
+                except Exception as exc:  # noqa: BLE001 - never let a request kill the loop
+                    log.exception("%s request failed", name)
+                    reply_error(query, f"{type(exc).__name__}: {exc}")
+                    continue
+                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(encoding))
+    finally:
+        if finally_ is not None:
+            finally_()
+
+
+def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> int:
+    hand = settings.hand
+    with shutdown_on_signals() as stop:
+        try:
+            session = open_session(bus)
+        except BusError as exc:
+            log.error("%s", exc)
+            return 2
+        with session:
+            state_pub = session.declare_publisher(
+                keys.hand_state(hand),
+                encoding=zenoh.Encoding(ENCODING_JSON),
+                express=True,
+                priority=zenoh.Priority.REAL_TIME,
+            )
+            event_pub = json_publisher(session, keys.physics_events(hand))
+            core = PhysicsCore(settings, publish_state=state_pub.put, publish_event=event_pub.put)
+            # The callback only decodes and validates into the core's pending slot
+            # (no Zenoh call, no simulation lock): every bad payload is counted,
+            # and a bad payload never displaces a good target still waiting to
+            # be applied (which a RingChannel(1) of raw samples would do).
+            session.declare_subscriber(
+                keys.hand_target(hand), lambda sample: core.on_target(sample.payload.to_bytes())
+            )
+            handlers: dict[str, tuple[Callable[[bytes | None], bytes], str]] = {
+                "reset": (core.handle_reset, ENCODING_JSON),
+                "info": (core.handle_info, ENCODING_JSON),
+                "step": (core.handle_step, ENCODING_JSON),
+                "render": (core.handle_render, ENCODING_PNG),
+            }
+            threads = []
+            for op, (handler, encoding) in handlers.items():
+                queryable = session.declare_queryable(
+                    keys.physics(hand, op), zenoh.handlers.FifoChannel(64)
+                )
+                done = core.close_renderer if op == "render" else None
+                t = threading.Thread(
+                    target=_serve,
+                    args=(queryable, handler, encoding, op, done),
+                    name=f"physics-{op}",
+                    daemon=True,
+                )
+                t.start()
+                threads.append(t)
+
+            token = declare_alive(session, "physics", bus.instance)
+            core._event("ready", f"physics {hand} ready ({settings.clock} clock)")
+            log.info(
+                "physics ready: hand %s, clock %s, speed %g, state %g Hz, cap r=%g cm",
+                hand,
+                settings.clock,
+                settings.speed,
+                settings.state_rate_hz,
+                settings.cap_radius_cm,
+            )
+            print(f"physics ready {keys.hand_state(hand)}", flush=True)
+            try:
+                if viewer:
+                    _run_viewer(core, stop)
+                elif settings.clock == "realtime":
+                    core.run_realtime(stop)
+                else:
+                    # Lockstep: targets are taken when a step request arrives.
+                    stop.wait()
+            finally:
+                token.undeclare()
+        for t in threads:  # the closed session ended their channels
+            t.join(timeout=2)
+    log.info("physics stopped")
+    return 0
+
+
+def _run_viewer(core: PhysicsCore, stop: threading.Event) -> None:
+    """The realtime loop with MuJoCo's passive viewer attached (needs a display)."""
+    import mujoco.viewer
+
+    while not stop.is_set():
+        model, data = core.sim.model, core.sim.data
+        with mujoco.viewer.launch_passive(model, data) as view:
+            inner = threading.Event()
+
+            def sync(view=view, model=model, inner=inner) -> None:
+                while not stop.is_set() and view.is_running() and core.sim.model is model:
+                    with core.lock:
+                        view.sync()
+                    stop.wait(1 / 60)
+                inner.set()
+
+            threading.Thread(target=sync, daemon=True).start()
+            loop_stop = threading.Event()
+
+            def watch(inner=inner, loop_stop=loop_stop) -> None:
+                inner.wait()
+                loop_stop.set()
+
+            threading.Thread(target=watch, daemon=True).start()
+            if core.settings.clock == "realtime":
+                core.run_realtime(loop_stop)
+            else:
+                loop_stop.wait()
+            if not view.is_running():
+                stop.set()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m services.physics",
+        description="MuJoCo Shadow hand + bottle cap over Zenoh (settings: MM_PHYSICS_*, MM_BUS_*)",
+    )
+    parser.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        settings = load(PhysicsSettings)
+        bus = load(BusSettings)
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.viewer and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print(
+            "error: --viewer needs a display (DISPLAY is not set); use the render "
+            "queryable or shared.render for offscreen images",
+            file=sys.stderr,
+        )
+        return 2
+    return run(settings, bus, viewer=args.viewer)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

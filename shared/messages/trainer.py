@@ -1,0 +1,81 @@
+"""Trainer messages: the train request and reply, progress, and incoming demonstrations."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from shared.messages.core import FiniteFloat, Joints, Message
+
+METHODS = ("paper", "structured")
+Method = Literal["paper", "structured"]
+# Names become store names, Zenoh key chunks and URL path segments.
+ManifoldName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
+MAX_DEMO_POSTURES = 10_000
+
+
+class TrainRequest(Message):
+    """Query payload of ``mm/trainer/train``.
+
+    Without ``dataset`` the trainer uses the sequences it collected from
+    ``mm/demos/<task>/<sequence-id>``.
+    """
+
+    name: ManifoldName = Field(description="store name of the manifold")
+    method: Method = "paper"
+    dataset: str | None = Field(
+        default=None,
+        min_length=1,
+        description="path of a dataset file (.npz) readable by the trainer",
+    )
+    task: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$")] = "cap-turning"
+    evaluate: bool = Field(default=True, description="run the evaluation (LOO, LORO, ...)")
+    upload: bool = Field(default=True, description="store the manifold (if the trainer may upload)")
+
+
+class TrainReply(Message):
+    """Reply of ``mm/trainer/train`` once the manifold is built (and stored)."""
+
+    name: str
+    version: int | None = Field(description="store version; None if not uploaded")
+    method: Method
+    task: str
+    uploaded: bool
+    n_sequences: int
+    n_samples: int
+    radii_cm: list[FiniteFloat]
+    train_time_s: FiniteFloat
+    metrics: dict[str, FiniteFloat] = Field(description="the evaluation, as stored")
+
+
+class TrainProgress(Message):
+    """Published on ``mm/trainer/progress`` while a job runs (at most a few per second)."""
+
+    job: str = Field(description="job id (the manifold name and a counter)")
+    stage: str = Field(
+        description="load | validate | construct | evaluate | upload | done | failed"
+    )
+    fraction: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)]
+    message: str = ""
+
+
+class DemoSequence(Message):
+    """One recorded demonstration as the trainer accepts it on ``mm/demos/<task>/<id>``.
+
+    Field names follow :class:`shared.dataset.Sequence`; the datasource publishes it
+    (re-exported by ``shared.messages.demos``). Without ``time_s`` the trainer assumes
+    20 Hz; without ``cap_angle``, zeros.
+    """
+
+    sequence_id: Annotated[int, Field(ge=0)]
+    radius_cm: Annotated[FiniteFloat, Field(gt=0.0, le=100.0)]
+    postures: Annotated[list[Joints], Field(min_length=2, max_length=MAX_DEMO_POSTURES)]
+    time_s: (
+        Annotated[list[FiniteFloat], Field(min_length=2, max_length=MAX_DEMO_POSTURES)] | None
+    ) = None
+    cap_angle: (
+        Annotated[list[FiniteFloat], Field(min_length=2, max_length=MAX_DEMO_POSTURES)] | None
+    ) = None
+    seed: int = 0
+    source: str = "demo"

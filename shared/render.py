@@ -1,0 +1,145 @@
+"""Offscreen rendering of hand postures and simulation states to PNG and MP4.
+
+Headless by default: ``MUJOCO_GL=egl`` unless a display exists or the caller
+set it (``osmesa`` after ``apt-get install libosmesa6`` is the fallback). The
+variable must be set before the first ``import mujoco``; importing this module
+(or :mod:`shared.scene`) first takes care of that.
+
+A GL context belongs to the thread that created it: create a
+:class:`SceneRenderer` in the thread that renders, and close it there.
+
+Example:
+    >>> frames = render_postures(np.zeros((2, 24)), cap_radius_cm=1.5, size=(160, 120))
+    >>> frames[0].shape
+    (120, 160, 3)
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # before the first ``import mujoco``
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from shared import scene as sc  # noqa: E402
+
+
+class RenderError(RuntimeError):
+    """Rendering is unavailable or was asked for something that does not exist."""
+
+
+class SceneRenderer:
+    """An offscreen renderer bound to one compiled scene.
+
+    Args:
+        scene: the compiled scene to draw.
+        size: (width, height) [px]; at most the model's offscreen buffer (1280 x 960).
+    """
+
+    def __init__(self, scene: sc.Scene, size: tuple[int, int] = (640, 480)) -> None:
+        width, height = size
+        self.scene = scene
+        try:
+            self._renderer = mujoco.Renderer(scene.model, height=height, width=width)
+        except Exception as exc:  # noqa: BLE001 - GL problems surface in many types
+            raise RenderError(
+                f"cannot create an offscreen renderer (MUJOCO_GL="
+                f"{os.environ.get('MUJOCO_GL', '')}): {exc}; headless machines "
+                "need EGL or OSMesa (apt-get install libosmesa6, MUJOCO_GL=osmesa)"
+            ) from exc
+        self.size = (width, height)
+
+    def render(self, data: mujoco.MjData, camera: str = "closeup") -> np.ndarray:
+        """RGB frame (height, width, 3) uint8 of ``data`` from a named camera."""
+        if camera not in sc.CAMERAS:
+            raise RenderError(f"unknown camera {camera!r}; cameras: {', '.join(sc.CAMERAS)}")
+        self._renderer.update_scene(data, camera=camera)
+        return self._renderer.render().copy()
+
+    def render_posture(self, q: np.ndarray, camera: str = "closeup") -> np.ndarray:
+        """RGB frame of the hand in posture ``q`` (kinematics only, cap at angle 0)."""
+        data = mujoco.MjData(self.scene.model)
+        sc.set_posture(self.scene, data, q)
+        mujoco.mj_forward(self.scene.model, data)
+        return self.render(data, camera)
+
+    def close(self) -> None:
+        self._renderer.close()
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def render_postures(
+    postures: np.ndarray | Sequence[Sequence[float]],
+    cap_radius_cm: float = 1.5,
+    camera: str = "closeup",
+    size: tuple[int, int] = (320, 240),
+) -> list[np.ndarray]:
+    """Draw each (24,) posture of ``postures`` (n, 24) with a cap of the given radius.
+
+    This is what the paper's Fig. 4 shows (a posture grid drawn with one
+    reference cap, r = 1.5 cm). Returns a list of RGB arrays (height, width, 3).
+    """
+    q = np.asarray(postures, dtype=np.float64)
+    if q.ndim == 1:
+        q = q[None, :]
+    scene = sc.build_scene(sc.SceneParams(cap_radius_cm=cap_radius_cm))
+    with SceneRenderer(scene, size) as renderer:
+        return [renderer.render_posture(row, camera) for row in q]
+
+
+def to_png(frame: np.ndarray) -> bytes:
+    """PNG bytes of an RGB frame (height, width, 3) uint8."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def write_png(frame: np.ndarray, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_bytes(to_png(frame))
+    return path
+
+
+def grid(frames: Sequence[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:
+    """Tile equally sized frames row by row into one image (white padding)."""
+    if not frames:
+        raise ValueError("no frames to tile")
+    h, w, _ = frames[0].shape
+    rows = -(-len(frames) // columns)
+    out = np.full((rows * (h + pad) + pad, columns * (w + pad) + pad, 3), 255, np.uint8)
+    for i, frame in enumerate(frames):
+        r, c = divmod(i, columns)
+        y, x = pad + r * (h + pad), pad + c * (w + pad)
+        out[y : y + h, x : x + w] = frame
+    return out
+
+
+def write_mp4(frames: Iterable[np.ndarray], path: str | Path, fps: float = 25.0) -> Path:
+    """Write RGB frames to an H.264 MP4 (imageio-ffmpeg's bundled ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    with imageio.get_writer(
+        path, fps=fps, codec="libx264", quality=7, macro_block_size=8, pixelformat="yuv420p"
+    ) as writer:
+        n = 0
+        for frame in frames:
+            writer.append_data(np.asarray(frame, dtype=np.uint8))
+            n += 1
+    if n == 0:
+        path.unlink(missing_ok=True)
+        raise ValueError("no frames to write")
+    return path
