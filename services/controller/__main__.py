@@ -1,0 +1,239 @@
+"""``python -m services.controller``: the controller's Zenoh wiring (logic in ``runner``).
+
+Serves ``mm/controller/<hand>/turn``. One turn at a time per hand: a second
+request while one runs is refused, not queued. States come in through a
+callback into a queue (the callback does no Zenoh calls and never blocks);
+physics' liveliness is watched so streaming stops within about a second of
+physics disappearing.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from services.controller.manifolds import ManifoldCache, ManifoldUnavailable
+from services.controller.runner import ControllerError, TurnRunner
+from services.controller.settings import ControllerSettings
+from shared import keys
+from shared.bus import (
+    BusError,
+    DropCounter,
+    declare_alive,
+    hot_publisher,
+    open_session,
+    reply_error,
+    reply_json,
+    shutdown_on_signals,
+)
+from shared.messages import HandState, ManifoldAnnouncement, MessageError, encode_joints
+from shared.messages.controller import CycleReport, TurnReply, TurnRequest
+from shared.messages.physics import RequestError
+from shared.settings import BusSettings, SettingsError, StoreClientSettings, load
+from shared.store_client import StoreClient
+
+log = logging.getLogger("mm.controller")
+
+
+class ZenohHandLink:
+    """HandLink over Zenoh: state topic in, target topic out, physics liveliness watched."""
+
+    def __init__(self, session: zenoh.Session, settings: ControllerSettings, drops: DropCounter):
+        self.settings = settings
+        self.drops = drops
+        self._states: queue.Queue[bytes] = queue.Queue(maxsize=20_000)
+        self._alive_physics: set[str] = set()
+        self._gone_since: float | None = time.monotonic()
+        self._lock = threading.Lock()
+        self._pub = hot_publisher(session, keys.hand_target(settings.hand))
+        self._sub = session.declare_subscriber(keys.hand_state(settings.hand), self._on_state)
+        self._alive_sub = session.liveliness().declare_subscriber(
+            "mm/alive/physics/*", self._on_alive, history=True
+        )
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            self._states.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            self.drops.drop("state queue", "controller too slow: state dropped")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        instance = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive_physics.add(instance)
+                self._gone_since = None
+            else:
+                self._alive_physics.discard(instance)
+                if not self._alive_physics:
+                    self._gone_since = time.monotonic()
+
+    def flush(self) -> None:
+        while True:
+            try:
+                self._states.get_nowait()
+            except queue.Empty:
+                return
+
+    def next_state(self, timeout_s: float) -> HandState | None:
+        try:
+            raw = self._states.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        try:
+            return HandState.decode(raw)
+        except MessageError as exc:
+            self.drops.drop(keys.hand_state(self.settings.hand), str(exc))
+            return None
+
+    def send(self, q: np.ndarray) -> None:
+        self._pub.put(encode_joints(q))
+
+    def physics_alive(self) -> bool:
+        with self._lock:
+            return self._gone_since is None
+
+    def wait_physics(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.physics_alive():
+                return True
+            time.sleep(0.05)
+        return self.physics_alive()
+
+
+def turn_reply(result) -> TurnReply:
+    d = result.to_dict()
+    d["cycles"] = [
+        CycleReport(
+            index=c.index,
+            degrees=c.degrees,
+            opposing_window_pct=list(c.opposing_window_pct) if c.opposing_window_pct else None,
+            contact_window_pct=list(c.contact_window_pct) if c.contact_window_pct else None,
+            opposing_fraction=c.opposing_fraction,
+            contact_fraction=c.contact_fraction,
+            turned=c.turned,
+        )
+        for c in result.cycles
+    ]
+    return TurnReply(**d)
+
+
+class Controller:
+    def __init__(self, session: zenoh.Session, settings: ControllerSettings) -> None:
+        self.settings = settings
+        self.drops = DropCounter(log)
+        self.link = ZenohHandLink(session, settings, self.drops)
+        store = load(StoreClientSettings)
+        self.cache = ManifoldCache(lambda: StoreClient(store))
+        self._busy = threading.Lock()
+        self._announcements = session.declare_subscriber(
+            keys.STORE_MANIFOLDS_ALL, self._on_announcement
+        )
+
+    def _on_announcement(self, sample: zenoh.Sample) -> None:
+        try:
+            ann = ManifoldAnnouncement.decode(sample.payload.to_bytes())
+        except MessageError as exc:
+            self.drops.drop(str(sample.key_expr), str(exc))
+            return
+        self.cache.invalidate(ann.name, ann.version)
+
+    def handle(self, query: zenoh.Query) -> None:
+        """Runs in the queryable loop: refuse if busy, else run the turn in a worker."""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            request = TurnRequest.parse(payload)
+        except RequestError as exc:
+            reply_error(query, str(exc), exc.field)
+            query.drop()
+            return
+        if not self._busy.acquire(blocking=False):
+            reply_error(query, f"busy: a turn is already running on hand {self.settings.hand}")
+            query.drop()
+            return
+        threading.Thread(target=self._turn, args=(query, request), daemon=True).start()
+
+    def _turn(self, query: zenoh.Query, request: TurnRequest) -> None:
+        try:
+            reply_json(query, turn_reply(self.turn(request)))
+        except (ControllerError, ManifoldUnavailable) as exc:
+            log.error("turn failed: %s", exc)
+            reply_error(query, str(exc))
+        except Exception as exc:  # noqa: BLE001 - reply, log, keep serving
+            log.exception("turn crashed")
+            reply_error(query, f"internal error: {type(exc).__name__}: {exc}")
+        finally:
+            query.drop()
+            self._busy.release()
+
+    def turn(self, request: TurnRequest):
+        if not self.link.wait_physics(self.settings.physics_timeout_s):
+            raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
+        entry = self.cache.get(request.manifold_name)
+        self.link.flush()
+        telemetry = None
+        if request.telemetry:
+            stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+            telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
+        runner = TurnRunner(self.link, self.settings)
+        log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
+                 request.cycles, request.speed)  # fmt: skip
+        return runner.run(
+            entry.manifold,
+            name=entry.name,
+            version=entry.version,
+            periodic=entry.manifold.is_periodic,
+            phase_pre=entry.phases.pre,
+            phase_contact=entry.phases.contact,
+            radius_range=entry.manifold.radius_range,
+            cycles=request.cycles,
+            speed=request.speed,
+            telemetry_path=telemetry,
+        )
+
+
+def main() -> int:
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        settings = load(ControllerSettings)
+        bus = load(BusSettings)
+        load(StoreClientSettings)
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    with shutdown_on_signals() as stop:
+        try:
+            session = open_session(bus)
+        except BusError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        with session:
+            controller = Controller(session, settings)
+            turns = session.declare_queryable(
+                keys.controller_turn(settings.hand), zenoh.handlers.FifoChannel(16)
+            )
+            token = declare_alive(session, "controller", bus.instance)
+            log.info("controller for hand %s ready", settings.hand)
+            while not stop.is_set():
+                query = turns.try_recv()
+                if query is None:
+                    stop.wait(0.01)
+                    continue
+                controller.handle(query)
+            token.undeclare()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

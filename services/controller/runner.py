@@ -1,0 +1,266 @@
+"""One grasp-then-turn run against a hand, through an abstract link to physics.
+
+:class:`TurnRunner` drives the whole Section VI procedure of the paper from
+physics states: each state received advances the simulation clock, and a
+command is sent whenever the fixed-rate :class:`~.policy.CommandClock` says
+one is due, so the controller stays correct when physics runs faster than
+real time. The link is a small protocol so that the runner is tested
+without Zenoh, and the service (``__main__``) supplies the Zenoh one.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from services.controller.grasp_phases import radius_at_phase
+from services.controller.policy import (
+    CommandClock,
+    CycleResult,
+    GraspPlan,
+    ManifoldView,
+    PostureTracker,
+    Sample,
+    TurnPlan,
+    analyse_cycles,
+    opposing,
+    rate_stats,
+)
+from services.controller.settings import ControllerSettings
+from shared.hand_model import JOINT_NAMES
+from shared.messages import HandState
+
+log = logging.getLogger("mm.controller")
+
+
+class ControllerError(RuntimeError):
+    """A turn that could not be carried out; the message says why."""
+
+
+class PhysicsGone(ControllerError):
+    pass
+
+
+class HandLink(Protocol):
+    def next_state(self, timeout_s: float) -> HandState | None:
+        """The next state published by physics (in order), or None on timeout."""
+
+    def send(self, q: np.ndarray) -> None:
+        """Command a 24-D joint target."""
+
+    def physics_alive(self) -> bool:
+        """False once physics' liveliness token has been gone for the configured time."""
+
+
+@dataclass
+class TurnResult:
+    manifold: str
+    version: int | None
+    periodic: bool
+    estimated_radius_cm: float
+    grasp_phase_pct: float
+    free_projection_radius_cm: float  # the plain 2-D projection, for comparison
+    free_projection_phase_pct: float
+    projection_residual: float
+    grasp_contacts: dict[str, bool]
+    grasp_time_s: float
+    initial_turn_deg: float  # from the grasp to the first 0 %
+    cycles: list[CycleResult]
+    command_rate_hz: float
+    command_jitter_ms: float
+    command_max_gap_ms: float
+    commands: int
+    sim_time_s: float
+    wall_time_s: float
+    telemetry: str | None = None
+    success: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.success = bool(self.cycles) and all(c.turned for c in self.cycles)
+
+    @property
+    def degrees_per_cycle(self) -> list[float]:
+        return [c.degrees for c in self.cycles]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["degrees_per_cycle"] = self.degrees_per_cycle
+        return d
+
+
+class _Telemetry:
+    def __init__(self) -> None:
+        self.rows: list[list] = []
+
+    def add(
+        self, stage: str, state: HandState, phase: float, radius: float, cmd: np.ndarray
+    ) -> None:
+        touching = state.touching()
+        self.rows.append(
+            [stage, state.t, phase, radius, state.cap_angle, state.cap_velocity]
+            + [int(touching.get(t, False)) for t in ("ff", "mf", "rf", "lf", "th")]
+            + list(state.q)
+            + list(cmd)
+        )
+
+    def write(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(
+                ["stage", "t", "phase", "radius_cm", "cap_angle", "cap_velocity"]
+                + [f"touch_{t}" for t in ("ff", "mf", "rf", "lf", "th")]
+                + [f"q_{n}" for n in JOINT_NAMES]
+                + [f"cmd_{n}" for n in JOINT_NAMES]
+            )
+            w.writerows(self.rows)
+
+
+class TurnRunner:
+    def __init__(self, link: HandLink, settings: ControllerSettings) -> None:
+        self.link = link
+        self.settings = settings
+        self.telemetry = _Telemetry()
+        self.command_times: list[float] = []
+        self._clock = CommandClock(settings.rate_hz)
+        self._tracker = PostureTracker(len(JOINT_NAMES), settings.track_gain, settings.track_limit)
+
+    # --- the clock -------------------------------------------------------------------------
+    def _state(self) -> HandState:
+        deadline = time.monotonic() + self.settings.state_timeout_s
+        while True:
+            if not self.link.physics_alive():
+                raise PhysicsGone("physics disappeared (liveliness lost): stopped streaming")
+            state = self.link.next_state(timeout_s=min(0.1, self.settings.physics_timeout_s / 4))
+            if state is not None:
+                return state
+            if time.monotonic() > deadline:
+                raise ControllerError(
+                    f"no hand state for {self.settings.state_timeout_s} s: is physics running?"
+                )
+
+    def _command(self, state: HandState, q: np.ndarray, stage: str, phase: float, r: float) -> None:
+        q_cmd = self._tracker.command(state.t, q, np.asarray(state.q))
+        self.telemetry.add(stage, state, phase, r, q_cmd)
+        if self._clock.due(state.t):
+            self.link.send(q_cmd)
+            self.command_times.append(state.t)
+
+    # --- the procedure ---------------------------------------------------------------------------
+    def run(
+        self,
+        manifold: ManifoldView,
+        *,
+        name: str,
+        version: int | None,
+        periodic: bool,
+        phase_pre: float,
+        phase_contact: float,
+        radius_range: tuple[float, float],
+        cycles: int,
+        speed: float = 1.0,
+        telemetry_path: Path | None = None,
+    ) -> TurnResult:
+        wall0 = time.monotonic()
+        state = self._state()
+        t_start = state.t
+        r_lo, r_hi = radius_range
+        plan = GraspPlan(
+            manifold,
+            q_start=np.asarray(state.q),
+            phase_pre=phase_pre,
+            phase_contact=phase_contact,
+            r_open=r_hi,
+            r_closed=max(0.5, r_lo - 0.5),
+            approach_s=self.settings.approach_s,
+            close_s=self.settings.close_s,
+        )
+        # Grasp: close until thumb + finger touch, then hold a moment.
+        contact_since: float | None = None
+        hold: tuple[np.ndarray, float, float] | None = None
+        while True:
+            state = self._state()
+            t = state.t - t_start
+            if hold is None:
+                q, phase, r = plan.target(t)
+                if t > plan.approach_s and opposing(state.touching()):
+                    contact_since = state.t if contact_since is None else contact_since
+                    if state.t - contact_since >= 0.02:
+                        hold = (q, phase, r)
+                else:
+                    contact_since = None
+                if hold is None and t > plan.duration_s:
+                    raise ControllerError(
+                        "grasp failed: no thumb + finger contact with the cap after closing "
+                        f"to radius {plan.r_closed:.2f} cm"
+                    )
+            else:
+                q, phase, r = hold
+            self._command(state, q, "grasp", phase, r)
+            if hold is not None and state.t - contact_since >= self.settings.settle_s:
+                break
+        grasp_state = state
+        grasp_time = state.t - t_start
+        # Radius and phase: pull the physics-corrected grasp posture onto the manifold.
+        # The free 2-D projection can trade time against radius (an earlier phase of a
+        # larger cap looks like a later phase of a smaller one), so the radius is
+        # projected at the grasp's own phase first, then the phase at that radius.
+        q_grasp = np.asarray(grasp_state.q)
+        free_phase, free_radius, _ = (float(v) for v in manifold.project(q_grasp))
+        radius = radius_at_phase(manifold, q_grasp, phase_contact)
+        phase_fit, residual_fit = manifold.project_phase(q_grasp[None, :], radius)
+        phase_g, residual = float(phase_fit[0]), float(residual_fit[0])
+        log.info(
+            "grasp after %.2f s: radius %.2f cm, phase %.1f %% (residual %.3f); "
+            "free 2-D projection: %.2f cm at %.1f %%",
+            grasp_time, radius, 100 * phase_g, residual, free_radius, 100 * free_phase,
+        )  # fmt: skip
+        # Turn: advance time at fixed radius.
+        turn = TurnPlan(phase0=phase_g, radius_cm=radius, cycle_s=self.settings.cycle_s / speed)
+        t_turn = state.t
+        t_end = turn.end_time(cycles)
+        samples: list[Sample] = []
+        while True:
+            state = self._state()
+            t = state.t - t_turn
+            phase = turn.phase_at(t)
+            q = manifold.evaluate(np.array([phase % 1.0]), np.array([radius]))[0]
+            samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
+            self._command(state, q, "turn", phase, radius)
+            if t >= t_end:
+                break
+        results = analyse_cycles(samples)
+        first_full = next((i for i, s in enumerate(samples) if s.phase >= int(phase_g) + 1), 0)
+        initial = float(np.degrees(samples[first_full].cap_angle - samples[0].cap_angle))
+        rates = rate_stats(self.command_times)
+        telemetry = None
+        if telemetry_path is not None:
+            self.telemetry.write(telemetry_path)
+            telemetry = str(telemetry_path)
+        return TurnResult(
+            manifold=name,
+            version=version,
+            periodic=periodic,
+            estimated_radius_cm=float(radius),
+            grasp_phase_pct=float(100 * (phase_g % 1.0)),
+            free_projection_radius_cm=free_radius,
+            free_projection_phase_pct=100 * free_phase,
+            projection_residual=float(residual),
+            grasp_contacts=grasp_state.touching(),
+            grasp_time_s=float(grasp_time),
+            initial_turn_deg=initial,
+            cycles=results,
+            command_rate_hz=rates.rate_hz,
+            command_jitter_ms=rates.jitter_ms,
+            command_max_gap_ms=rates.max_gap_ms,
+            commands=rates.commands,
+            sim_time_s=float(state.t - t_start),
+            wall_time_s=time.monotonic() - wall0,
+            telemetry=telemetry,
+        )

@@ -1,0 +1,41 @@
+"""Controller settings (``MM_CONTROLLER_*``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from shared.keys import DEFAULT_HAND
+from shared.settings import MMSettings
+
+
+class ControllerSettings(MMSettings):
+    model_config = SettingsConfigDict(env_prefix="MM_CONTROLLER_")
+
+    hand: str = Field(default=DEFAULT_HAND, pattern=r"^[A-Za-z0-9_.\-]+$")
+    manifold: str = Field(default="cap-turning", description="default manifold name in the store")
+    rate_hz: float = Field(
+        default=250.0, gt=0, le=2000, description="command rate [Hz of sim time]"
+    )
+    cycle_s: float = Field(
+        default=2.2, gt=0.2, le=60, description="sim seconds per manifold cycle at speed 1"
+    )
+    approach_s: float = Field(default=0.6, gt=0, le=10, description="move to the pre-grasp [s]")
+    close_s: float = Field(default=1.2, gt=0, le=10, description="longest closing sweep [s]")
+    settle_s: float = Field(default=0.15, ge=0, le=5, description="hold after first contact [s]")
+    physics_timeout_s: float = Field(
+        default=1.0, gt=0, le=30, description="stop streaming when physics is gone this long"
+    )
+    state_timeout_s: float = Field(
+        default=5.0, gt=0, le=120, description="no state for this long (wall clock) is an error"
+    )
+    track_gain: float = Field(
+        default=8.0, ge=0, le=100, description="integral gain of the posture tracking [1/s]"
+    )
+    track_limit: float = Field(
+        default=0.2, ge=0, le=1.0, description="bound of the tracking offset per joint [rad]"
+    )
+    max_cycles: int = Field(default=50, ge=1, le=10_000)
+    telemetry_dir: Path = Field(default=Path("data/telemetry"))

@@ -1,0 +1,74 @@
+"""Controller messages: the turn request and its result."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import Field
+
+from shared.messages.core import FiniteFloat, Message
+from shared.messages.physics import Request
+
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=100)]
+
+
+class TurnRequest(Request):
+    """``mm/controller/<hand>/turn``: grasp the cap in the scene, infer its radius, turn it.
+
+    The manifold used is ``manifold`` or, when ``method`` is given,
+    ``<manifold>-<method>`` (the names ``manifolds train`` and the demo use).
+    """
+
+    manifold: Name = "cap-turning"
+    method: Name | None = None
+    cycles: Annotated[int, Field(ge=1, le=1000)] = 3
+    speed: Annotated[FiniteFloat, Field(gt=0.05, le=20.0)] = Field(
+        default=1.0, description="manifold cycles per nominal cycle time (1 = demonstrated speed)"
+    )
+    telemetry: bool = Field(default=False, description="write a per-sample CSV telemetry file")
+
+    @property
+    def manifold_name(self) -> str:
+        return f"{self.manifold}-{self.method}" if self.method else self.manifold
+
+
+class CycleReport(Message):
+    index: int
+    degrees: FiniteFloat = Field(description="cap angle gained in this cycle [deg]")
+    opposing_window_pct: list[FiniteFloat] | None = Field(
+        description="[start, end] % of the cycle with thumb + finger contact"
+    )
+    contact_window_pct: list[FiniteFloat] | None = Field(
+        description="[start, end] % of the cycle with any fingertip contact"
+    )
+    opposing_fraction: FiniteFloat
+    contact_fraction: FiniteFloat
+    turned: bool
+
+
+class TurnReply(Message):
+    """Reply of ``mm/controller/<hand>/turn`` (and ``manifolds turn --json``)."""
+
+    manifold: str
+    version: int | None
+    periodic: bool
+    estimated_radius_cm: FiniteFloat
+    grasp_phase_pct: FiniteFloat
+    free_projection_radius_cm: FiniteFloat = Field(
+        description="radius of the plain 2-D projection of the grasp posture (for comparison)"
+    )
+    free_projection_phase_pct: FiniteFloat
+    projection_residual: FiniteFloat
+    grasp_contacts: dict[str, bool]
+    grasp_time_s: FiniteFloat
+    initial_turn_deg: FiniteFloat
+    cycles: list[CycleReport]
+    degrees_per_cycle: list[FiniteFloat]
+    command_rate_hz: FiniteFloat
+    command_jitter_ms: FiniteFloat
+    command_max_gap_ms: FiniteFloat
+    commands: int
+    sim_time_s: FiniteFloat
+    wall_time_s: FiniteFloat
+    telemetry: str | None
+    success: bool
