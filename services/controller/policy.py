@@ -49,7 +49,9 @@ class GraspPlan:
     closing motion f(phase, r_open) from ``phase_pre`` to ``phase_contact``,
     and then tightens along the radius dimension from ``r_open`` to
     ``r_closed`` (smaller radius = more closed hand) until the physics reports
-    an opposing contact. Times are relative to the start of the grasp [s].
+    an opposing contact; failing that, it follows the demonstrated squeeze a
+    little further in time at ``r_closed``. Times are relative to the start of
+    the grasp [s].
     """
 
     manifold: ManifoldView
@@ -61,16 +63,26 @@ class GraspPlan:
     approach_s: float = 0.6
     follow_s: float = 0.5
     close_s: float = 1.2
+    deepen_s: float = 0.6
+    deepen_phase: float = 0.12
+    hold_s: float = 0.8  # the gentle servos lag the sweep: wait at the end before giving up
+    r_data_min: float | None = None  # smallest trained radius [cm]
 
     def __post_init__(self) -> None:
         self.q_pre = self._f(self.phase_pre, self.r_open)
 
     def _f(self, phase: float, radius: float) -> np.ndarray:
+        if self.r_data_min is not None and radius < self.r_data_min:
+            # Below the data the manifold saturates; keep closing along its radius
+            # direction at the smallest trained radius (linear extrapolation).
+            r0, r1 = self.r_data_min, self.r_data_min + 0.5
+            q0, q1 = self.manifold.evaluate(np.full(2, phase % 1.0), np.array([r0, r1]))
+            return q0 + (r0 - radius) / (r1 - r0) * (q0 - q1)
         return self.manifold.evaluate(np.array([phase % 1.0]), np.array([radius]))[0]
 
     @property
     def duration_s(self) -> float:
-        return self.approach_s + self.follow_s + self.close_s
+        return self.approach_s + self.follow_s + self.close_s + self.deepen_s + self.hold_s
 
     def target(self, t: float) -> tuple[np.ndarray, float, float]:
         """(posture, phase, radius) commanded at grasp time ``t``."""
@@ -83,9 +95,15 @@ class GraspPlan:
                 t / self.follow_s
             )
             return self._f(phase, self.r_open), phase, self.r_open
-        s = min(1.0, (t - self.follow_s) / self.close_s)
-        radius = self.r_open + (self.r_closed - self.r_open) * s
-        return self._f(self.phase_contact, radius), self.phase_contact, radius
+        t -= self.follow_s
+        if t < self.close_s:
+            radius = self.r_open + (self.r_closed - self.r_open) * t / self.close_s
+            return self._f(self.phase_contact, radius), self.phase_contact, radius
+        # Still no grip (a cap smaller than the data covers): go deeper into the
+        # demonstrated squeeze at the most closed radius, then wait there.
+        s = smoothstep((t - self.close_s) / self.deepen_s)
+        phase = self.phase_contact + self.deepen_phase * s
+        return self._f(phase, self.r_closed), phase, self.r_closed
 
 
 # --- turning -------------------------------------------------------------------------------

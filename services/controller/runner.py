@@ -177,7 +177,8 @@ class TurnRunner:
             phase_pre=phase_pre,
             phase_contact=phase_contact,
             r_open=r_hi,
-            r_closed=max(0.5, r_lo - 0.5),
+            r_closed=r_lo - 0.5,
+            r_data_min=r_lo,
             approach_s=self.settings.approach_s,
             close_s=self.settings.close_s,
         )
@@ -210,10 +211,12 @@ class TurnRunner:
         # Radius and phase: pull the physics-corrected grasp posture onto the manifold.
         # The free 2-D projection can trade time against radius (an earlier phase of a
         # larger cap looks like a later phase of a smaller one), so the radius is
-        # projected at the grasp's own phase first, then the phase at that radius.
+        # projected at the phase commanded when contact was made, then the phase at
+        # that radius.
         q_grasp = np.asarray(grasp_state.q)
         free_phase, free_radius, _ = (float(v) for v in manifold.project(q_grasp))
-        radius = radius_at_phase(manifold, q_grasp, phase_contact)
+        grasp_phase_cmd = hold[1] if hold is not None else phase_contact
+        radius = radius_at_phase(manifold, q_grasp, grasp_phase_cmd)
         phase_fit, residual_fit = manifold.project_phase(q_grasp[None, :], radius)
         phase_g, residual = float(phase_fit[0]), float(residual_fit[0])
         log.info(
