@@ -1,0 +1,68 @@
+"""Trainer: training time of both construction methods on the default dataset.
+
+``make bench`` (or ``python -m bench.run_all trainer``). The dataset is
+``MM_BENCH_DATASET`` if set, else ``data/demos.npz`` (``manifolds record``'s
+default output) if it exists, else the synthetic default-like dataset
+(``shared.synthetic``: 5 radii x 5 sequences of 30-45 postures, seed 0).
+Per method: the construction time (best of 3), the leave-one-radius-out
+retraining time, and the headline metrics, with one BLAS thread (as the
+trainer runs) and with the library's default pool for comparison.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+REPEATS = 3
+
+
+def _dataset():
+    from shared.dataset import Dataset
+    from shared.synthetic import make_dataset
+
+    path = os.environ.get("MM_BENCH_DATASET") or (REPO / "data" / "demos.npz")
+    if Path(path).exists():
+        return Dataset.load(path), str(path)
+    return make_dataset(seed=0), "synthetic default-like (shared.synthetic, seed 0)"
+
+
+def main() -> None:
+    from services.trainer.blas import blas_threads
+    from services.trainer.construction import build
+    from services.trainer.evaluation import evaluate
+
+    ds, source = _dataset()
+    n = sum(len(s) for s in ds.sequences)
+    print(f"dataset: {source}: {len(ds.sequences)} sequences, {n} postures, radii {ds.radii}\n")
+    print(
+        "| method | BLAS threads | train [s] (best of 3) | LORO retrain [s] | LOO [deg] "
+        "| LORO [deg] | border jump [deg] | monotonic |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for threads in (1, None):
+        for method in ("paper", "structured"):
+            with blas_threads(threads):
+                times = []
+                for _ in range(REPEATS if threads == 1 else 1):
+                    t0 = time.perf_counter()
+                    c = build(ds, method)
+                    times.append(time.perf_counter() - t0)
+                ev = evaluate(c, ds.sequences) if threads == 1 else None
+            label = "1" if threads == 1 else "default"
+            if ev is None:
+                print(f"| {method} | {label} | {min(times):.2f} | | | | | |", flush=True)
+                continue
+            m = ev.metrics
+            print(
+                f"| {method} | {label} | {min(times):.2f} | {m.get('loro_time_s', float('nan')):.2f} "
+                f"| {m['loo_rms_deg']:.2f} | {m.get('loro_rms_deg', float('nan')):.2f} "
+                f"| {m['border_jump_deg']:.2f} | {m['monotonic_fraction']:.0%} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()

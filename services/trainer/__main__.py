@@ -1,0 +1,297 @@
+"""``python -m services.trainer``: the trainer service (thin Zenoh transport).
+
+* collects demonstrations from ``mm/demos/<task>/<sequence-id>`` (bad payloads are
+  counted and dropped);
+* answers ``mm/trainer/train`` (``TrainRequest`` -> ``TrainReply`` or ``ErrorReply``):
+  trains on the request's dataset file or on the collected demonstrations, one job at
+  a time, in a worker thread;
+* publishes ``TrainProgress`` on ``mm/trainer/progress`` (at most MM_TRAINER_PROGRESS_HZ);
+* uploads the manifold to the store over REST (``MM_STORE_URL``) unless
+  ``MM_TRAINER_UPLOAD=false``;
+* declares ``mm/alive/trainer/<instance>`` when ready; stops on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import queue
+import sys
+import threading
+from typing import Any
+
+import numpy as np
+import zenoh
+from pydantic import ValidationError
+
+from services.trainer.settings import TrainerSettings
+from shared import keys
+from shared.bus import (
+    BusError,
+    DropCounter,
+    declare_alive,
+    open_session,
+    put_json,
+    reply_error,
+    reply_json,
+    shutdown_on_signals,
+)
+from shared.dataset import Dataset, DatasetError
+from shared.dataset import Sequence as DemoSeq
+from shared.messages import MessageError
+from shared.messages.trainer import DemoSequence, TrainProgress, TrainRequest
+from shared.settings import BusSettings, SettingsError, load
+
+log = logging.getLogger("mm.trainer")
+
+
+def decode_request(payload: bytes) -> TrainRequest:
+    """TrainRequest from JSON; ``ValueError(message, field)`` naming the bad field."""
+    try:
+        return TrainRequest.model_validate_json(payload)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        loc = err.get("loc") or ()
+        field = str(loc[0]) if loc else None
+        raise ValueError(
+            f"invalid TrainRequest: {field or '<body>'}: {err.get('msg')}", field
+        ) from None
+
+
+def decode_demo(payload: bytes) -> DemoSeq:
+    """A demonstration message -> :class:`shared.dataset.Sequence` (raises on bad input)."""
+    msg = DemoSequence.decode(payload)
+    n = len(msg.postures)
+    time_s = np.asarray(msg.time_s if msg.time_s is not None else np.arange(n) * 0.05)
+    cap = np.asarray(msg.cap_angle if msg.cap_angle is not None else np.zeros(n))
+    try:
+        return DemoSeq(
+            sequence_id=msg.sequence_id,
+            radius_cm=msg.radius_cm,
+            postures=np.asarray(msg.postures, dtype=np.float64),
+            time_s=time_s,
+            cap_angle=cap,
+            seed=msg.seed,
+            source=msg.source,
+        )
+    except DatasetError as exc:
+        raise MessageError(str(exc)) from None
+
+
+class Demos:
+    """Demonstrations collected from the bus, per task (thread-safe, bounded)."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self._lock = threading.Lock()
+        self._by_task: dict[str, dict[int, DemoSeq]] = {}
+
+    def add(self, task: str, seq: DemoSeq) -> None:
+        with self._lock:
+            demos = self._by_task.setdefault(task, {})
+            demos[seq.sequence_id] = seq
+            while len(demos) > self.limit:
+                demos.pop(next(iter(demos)))
+
+    def get(self, task: str) -> list[DemoSeq]:
+        with self._lock:
+            return [s for _, s in sorted(self._by_task.get(task, {}).items())]
+
+
+class Worker(threading.Thread):
+    """Runs one job at a time; replies to the query when the job ends."""
+
+    def __init__(self, session: zenoh.Session, settings: TrainerSettings, demos: Demos):
+        super().__init__(name="trainer-worker", daemon=True)
+        self.session = session
+        self.settings = settings
+        self.demos = demos
+        self.jobs: queue.Queue[tuple[Any, TrainRequest] | None] = queue.Queue()
+        self.counter = itertools.count(1)
+
+    def run(self) -> None:
+        while True:
+            item = self.jobs.get()
+            if item is None:
+                return
+            query, request = item
+            try:
+                self.handle(query, request)
+            finally:
+                query.drop()  # sends the final reply marker
+
+    def handle(self, query: Any, request: TrainRequest) -> None:
+        from services.trainer.jobs import Throttle, describe_error, run_job, store_upload
+
+        job = f"{request.name}-{next(self.counter)}"
+
+        def publish(stage: str, fraction: float, message: str) -> None:
+            msg = TrainProgress(job=job, stage=stage, fraction=float(fraction), message=message)
+            try:
+                put_json(self.session, keys.TRAINER_PROGRESS, msg)
+            except Exception as exc:  # noqa: BLE001 - progress must not kill a job
+                log.warning("cannot publish progress: %s", exc)
+
+        progress = Throttle(publish, self.settings.progress_hz)
+        try:
+            if request.dataset is not None:
+                progress("load", 0.0, f"loading {request.dataset}")
+                try:
+                    sequences: Dataset | list[DemoSeq] = Dataset.load(request.dataset)
+                except DatasetError as exc:
+                    raise _RequestError(str(exc), "dataset") from None
+            else:
+                sequences = self.demos.get(request.task)
+                if not sequences:
+                    raise _RequestError(
+                        f"no dataset given and no demonstrations collected for task "
+                        f"{request.task!r} (on {keys.DEMOS_ALL})",
+                        "dataset",
+                    )
+            upload = store_upload if (self.settings.upload and request.upload) else None
+            result = run_job(
+                sequences,
+                name=request.name,
+                method=request.method,
+                task=request.task,
+                run_evaluation=request.evaluate and self.settings.evaluate,
+                upload=upload,
+                figures_dir=self.settings.figures_dir,
+                progress=progress,
+                max_iter=self.settings.max_iter,
+                blas_threads=self.settings.blas_threads,
+                min_per_radius=self.settings.min_sequences_per_radius,
+            )
+        except _RequestError as exc:
+            publish("failed", 1.0, str(exc))
+            reply_error(query, str(exc), exc.field)
+            return
+        except Exception as exc:  # noqa: BLE001 - a failed job is an error reply, not a crash
+            message, field = describe_error(exc)
+            log.warning("job %s failed: %s", job, message)
+            publish("failed", 1.0, message)
+            reply_error(query, message, field)
+            return
+        reply_json(query, result.reply)
+        log.info(
+            "job %s done: %s v%s (%s)",
+            job, result.reply.name, result.reply.version, request.method,
+        )  # fmt: skip
+
+
+class _RequestError(ValueError):
+    def __init__(self, message: str, field: str | None):
+        super().__init__(message)
+        self.field = field
+
+
+def _demo_task(key: str) -> tuple[str, str] | None:
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != keys.ROOT or parts[1] != "demos":
+        return None
+    return parts[2], parts[3]
+
+
+def main() -> int:
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        settings = load(TrainerSettings)
+        bus = load(BusSettings)
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    drops = DropCounter(log)
+    demos = Demos(settings.max_demos)
+    with shutdown_on_signals() as stop:
+        try:
+            session = open_session(bus)
+        except BusError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        with session:
+            worker = Worker(session, settings, demos)
+            worker.start()
+            sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(1024))
+            queryable = session.declare_queryable(
+                keys.TRAINER_TRAIN, zenoh.handlers.FifoChannel(64)
+            )
+            token = declare_alive(session, "trainer", bus.instance)
+            log.info(
+                "trainer ready (instance %s, upload %s, store %s)",
+                bus.instance, "on" if settings.upload else "off", _store_url(),
+            )  # fmt: skip
+            while not stop.is_set():
+                busy = False
+                sample = sub.try_recv()
+                if sample is not None:
+                    busy = True
+                    _on_demo(sample, demos, drops)
+                query = queryable.try_recv()
+                if query is not None:
+                    busy = True
+                    _on_query(query, worker)
+                if not busy:
+                    stop.wait(0.01)
+            token.undeclare()
+            worker.jobs.put(None)
+            worker.join(timeout=2.0)
+            queryable.undeclare()
+            sub.undeclare()
+    log.info("trainer stopped (%d bad messages dropped)", drops.total)
+    return 0
+
+
+def _store_url() -> str:
+    from shared.settings import StoreClientSettings
+
+    try:
+        return StoreClientSettings().url
+    except ValidationError:
+        return "?"
+
+
+def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
+    key = str(sample.key_expr)
+    parsed = _demo_task(key)
+    if parsed is None:
+        drops.drop(key, "not a demo key")
+        return
+    task, last = parsed
+    payload = sample.payload.to_bytes()
+    if last == "done":
+        try:
+            info = json.loads(payload or b"{}")
+        except ValueError:
+            info = {}
+        log.info("recording for %s done: %s; %d sequences held", task, info, len(demos.get(task)))
+        return
+    try:
+        seq = decode_demo(payload)
+    except (MessageError, ValueError) as exc:
+        drops.drop(key, str(exc))
+        return
+    if last.isdigit() and int(last) != seq.sequence_id:
+        drops.drop(key, f"sequence_id {seq.sequence_id} does not match the key")
+        return
+    demos.add(task, seq)
+
+
+def _on_query(query: Any, worker: Worker) -> None:
+    payload = query.payload.to_bytes() if query.payload is not None else b""
+    try:
+        request = decode_request(payload)
+    except ValueError as exc:
+        field = exc.args[1] if len(exc.args) > 1 else None
+        reply_error(query, str(exc.args[0]), field)
+        query.drop()
+        return
+    worker.jobs.put((query, request))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

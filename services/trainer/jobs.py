@@ -1,0 +1,201 @@
+"""One training job, shared by the service and ``manifolds train`` (no Zenoh here).
+
+validate -> construct -> evaluate -> figures -> upload, reporting progress through a
+callback ``progress(stage, fraction, message)`` where ``fraction`` is the job's overall
+progress in ``[0, 1]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.trainer.construction import (
+    MIN_SEQUENCES_PER_RADIUS,
+    Construction,
+    ConstructionError,
+    PaperConfig,
+    StructuredConfig,
+    build,
+    validate,
+)
+from services.trainer.evaluation import Evaluation, evaluate
+from shared.dataset import Dataset
+from shared.dataset import Sequence as DemoSequence
+from shared.manifold import Manifold
+from shared.messages.trainer import TrainReply
+
+log = logging.getLogger("mm.trainer")
+
+Progress = Callable[[str, float, str], None]
+#: upload(name, manifold, *, task, method, metrics) -> stored version
+Uploader = Callable[..., int]
+
+# Share of the job's progress per stage (evaluation retrains several times).
+_SPAN = {"validate": (0.0, 0.02), "construct": (0.02, 0.35), "evaluate": (0.35, 0.95)}
+
+
+def _no_progress(stage: str, fraction: float, message: str) -> None:
+    pass
+
+
+@dataclass
+class JobResult:
+    reply: TrainReply
+    construction: Construction
+    evaluation: Evaluation | None
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def manifold(self) -> Manifold:
+        return self.construction.manifold
+
+
+def store_upload(
+    name: str, manifold: Manifold, *, task: str, method: str, metrics: dict[str, float]
+) -> int:
+    """Upload to the store's REST API (``MM_STORE_URL``, ``MM_STORE_TOKEN``); the new version."""
+    from shared.store_client import StoreClient
+
+    with StoreClient() as store:
+        created = store.upload(name, manifold.to_dict(), task=task, method=method, metrics=metrics)
+    return int(created["version"])
+
+
+class Throttle:
+    """Passes progress on at most ``hz`` times per second (stage changes always pass)."""
+
+    def __init__(self, sink: Progress, hz: float = 4.0):
+        self.sink = sink
+        self.period = 1.0 / hz
+        self._last = -1e9
+        self._stage: str | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, stage: str, fraction: float, message: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if stage == self._stage and now - self._last < self.period and fraction < 1.0:
+                return
+            self._stage, self._last = stage, now
+        self.sink(stage, fraction, message)
+
+
+def run_job(
+    sequences: Dataset | list[DemoSequence],
+    *,
+    name: str,
+    method: str,
+    task: str = "cap-turning",
+    run_evaluation: bool = True,
+    upload: Uploader | None = None,
+    figures_dir: str | Path | None = None,
+    progress: Progress = _no_progress,
+    config: PaperConfig | StructuredConfig | None = None,
+    max_iter: int | None = None,
+    blas_threads: int | None = 1,
+    min_per_radius: int = MIN_SEQUENCES_PER_RADIUS,
+) -> JobResult:
+    """Build, evaluate, draw and upload one manifold. Raises ConstructionError on bad input.
+
+    ``blas_threads``: BLAS pool size while training (1 is much faster on a busy machine).
+    """
+    from services.trainer.blas import blas_threads as limit
+
+    with limit(blas_threads):
+        return _run_job(
+            sequences,
+            name=name,
+            method=method,
+            task=task,
+            run_evaluation=run_evaluation,
+            upload=upload,
+            figures_dir=figures_dir,
+            progress=progress,
+            config=config,
+            max_iter=max_iter,
+            min_per_radius=min_per_radius,
+        )
+
+
+def _run_job(
+    sequences: Dataset | list[DemoSequence],
+    *,
+    name: str,
+    method: str,
+    task: str,
+    run_evaluation: bool,
+    upload: Uploader | None,
+    figures_dir: str | Path | None,
+    progress: Progress,
+    config: PaperConfig | StructuredConfig | None,
+    max_iter: int | None,
+    min_per_radius: int,
+) -> JobResult:
+    seqs = sequences.sequences if isinstance(sequences, Dataset) else list(sequences)
+
+    def staged(stage: str) -> Progress:
+        lo, hi = _SPAN[stage]
+        return lambda s, f, m: progress(s, lo + (hi - lo) * min(max(f, 0.0), 1.0), m)
+
+    progress("validate", 0.0, f"validating {len(seqs)} sequences")
+    groups = validate(seqs, method, min_per_radius=min_per_radius)  # before any training
+    radii = list(groups)
+    staged("validate")("validate", 1.0, f"{len(seqs)} sequences, radii {radii} cm")
+    construction = build(
+        seqs, method, config, staged("construct"), task=task, max_iter=max_iter,
+        min_per_radius=min_per_radius,
+    )  # fmt: skip
+    log.info(
+        "%s: %s manifold built from %d samples in %.2f s",
+        name, method, construction.n_samples, construction.train_time_s,
+    )  # fmt: skip
+    evaluation = None
+    metrics: dict[str, float] = {"train_time_s": construction.train_time_s}
+    if run_evaluation:
+        evaluation = evaluate(
+            construction, seqs, config=config, progress=staged("evaluate"), max_iter=max_iter
+        )
+        metrics = evaluation.metrics
+    else:
+        metrics.update(construction.manifold.metrics())
+    figures: list[Path] = []
+    if figures_dir is not None:
+        from services.trainer import figures as fig
+
+        progress("figures", 0.95, f"writing figures to {figures_dir}")
+        figures = fig.write(figures_dir, name, construction.manifold, {method: metrics})
+    version: int | None = None
+    if upload is not None:
+        progress("upload", 0.97, "uploading to the store")
+        version = int(
+            upload(name, construction.manifold, task=task, method=method, metrics=metrics)
+        )
+    reply = TrainReply(
+        name=name,
+        version=version,
+        method=method,  # type: ignore[arg-type]
+        task=task,
+        uploaded=version is not None,
+        n_sequences=construction.n_sequences,
+        n_samples=construction.n_samples,
+        radii_cm=[float(r) for r in radii],
+        train_time_s=construction.train_time_s,
+        metrics={k: float(v) for k, v in metrics.items()},
+    )
+    progress("done", 1.0, f"{name}: done" + (f", stored as version {version}" if version else ""))
+    return JobResult(reply, construction, evaluation, figures)
+
+
+def describe_error(exc: BaseException) -> tuple[str, str | None]:
+    """(message, field) for an ErrorReply."""
+    if isinstance(exc, ConstructionError):
+        return str(exc), exc.field
+    return f"{type(exc).__name__}: {exc}", None
+
+
+__all__ = ["JobResult", "Throttle", "describe_error", "run_job", "store_upload"]

@@ -1,0 +1,407 @@
+"""A Manipulation Manifold: a fitted 2-D UKR plus the conventions that give it meaning.
+
+Consumers (controller, store, demo) use this class and never need to know how
+the manifold was built. The conventions:
+
+* latent dim 0 is **time**: ``phase`` in ``[0, 1]`` maps linearly to it,
+  ``latent = phase_origin + phase_span * phase``.
+
+  - ``method="paper"``: a bounded interval, phase 0 = 0 % and phase 1 = 100 %
+    of the movement (the latent extent of the training data). Stepping past
+    100 % means jumping back to 0 %.
+  - ``method="structured"``: a periodic dimension (period ``phase_span``), so
+    ``phase`` is taken modulo 1 and 100 % is the same posture as 0 %.
+
+* latent dim 1 is the **cap radius**: ``latent = radius_to_latent(radius_cm)``,
+  a piecewise-linear map through the knots ``radius_knots_cm`` ->
+  ``radius_knots_latent`` (linear extrapolation). For the paper method the
+  map is the identity (the latent *is* the radius in cm, as in the paper); the
+  structured method scales it so that neighbouring radii are about one
+  kernel bandwidth apart.
+
+``to_dict()`` is the document of :meth:`shared.ukr.UKR.to_dict` whose
+``params`` also hold the conventions as ``manifold.<key>`` entries (scalars,
+strings and lists: the store keeps them as hyper-parameters); ``from_dict()``
+strips them before ``UKR.from_dict`` and reads them back (a plain UKR document gets default conventions: the latent extent as
+0..100 % and latent = cm). ``metrics()`` gives the same conventions as flat
+``manifold.*`` floats for stores that keep only numbers, and
+``from_ukr_and_metrics()`` rebuilds from them.
+
+Example:
+    >>> m = Manifold.from_dict(doc)                      # doctest: +SKIP
+    >>> q = m.evaluate(0.25, 2.0)                        # (24,) posture [rad]
+    >>> phase, radius_cm, residual = m.project(q)
+    >>> phases, postures = m.trajectory(2.0, steps=100)  # one movement cycle
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shared.ukr import UKR
+
+TIME_DIM = 0
+RADIUS_DIM = 1
+PREFIX = "manifold."
+CONVENTIONS_VERSION = 1
+_PHASE_GRID = 256
+
+
+class ManifoldError(ValueError):
+    """A manifold document or argument that does not fit the conventions."""
+
+
+def _as_float_array(value: Any, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ManifoldError(f"{name} contains NaN or infinity")
+    return arr
+
+
+@dataclass
+class Manifold:
+    """A fitted 2-D UKR with time (dim 0) and radius (dim 1) conventions.
+
+    Attributes:
+        ukr: the fitted :class:`shared.ukr.UKR` (2-D latent space).
+        method: ``"paper"`` or ``"structured"`` (how it was built).
+        phase_origin: latent time at phase 0.
+        phase_span: latent length of phase 0 -> 1 (the period if periodic).
+        radius_knots_cm: increasing radii [cm] of the radius map.
+        radius_knots_latent: the matching latent values (increasing).
+        task: the manipulation task.
+    """
+
+    ukr: UKR
+    method: str
+    phase_origin: float
+    phase_span: float
+    radius_knots_cm: np.ndarray
+    radius_knots_latent: np.ndarray
+    task: str = "cap-turning"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        X = getattr(self.ukr, "X_", None)
+        if X is None:
+            raise ManifoldError("the UKR must be fitted")
+        if X.shape[1] != 2:
+            raise ManifoldError(f"a manipulation manifold has 2 latent dims, got {X.shape[1]}")
+        self.phase_origin = float(self.phase_origin)
+        self.phase_span = float(self.phase_span)
+        if not (math.isfinite(self.phase_span) and self.phase_span > 0):
+            raise ManifoldError(f"phase_span must be positive, got {self.phase_span}")
+        cm = _as_float_array(self.radius_knots_cm, "radius_knots_cm").ravel()
+        lat = _as_float_array(self.radius_knots_latent, "radius_knots_latent").ravel()
+        if len(cm) < 2 or len(cm) != len(lat):
+            raise ManifoldError("radius knots need at least 2 matching (cm, latent) pairs")
+        if np.any(np.diff(cm) <= 0) or np.any(np.diff(lat) <= 0):
+            raise ManifoldError("radius knots must be strictly increasing in cm and latent")
+        self.radius_knots_cm, self.radius_knots_latent = cm, lat
+        if self.is_periodic and not math.isclose(self.period, self.phase_span, rel_tol=1e-9):
+            raise ManifoldError(
+                f"periodic time: phase_span {self.phase_span} must equal the period {self.period}"
+            )
+
+    # --- conventions ------------------------------------------------------------------
+    @property
+    def periodic_dims(self) -> dict[int, float]:
+        return {int(k): float(v) for k, v in (getattr(self.ukr, "periodic", None) or {}).items()}
+
+    @property
+    def is_periodic(self) -> bool:
+        """True if the time dimension is periodic (no jump from 100 % back to 0 %)."""
+        return TIME_DIM in self.periodic_dims
+
+    @property
+    def period(self) -> float | None:
+        return self.periodic_dims.get(TIME_DIM)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.ukr.X_.shape[0])
+
+    @property
+    def posture_dim(self) -> int:
+        return int(self.ukr.Y_.shape[1])
+
+    @property
+    def radius_range(self) -> tuple[float, float]:
+        """Radii [cm] covered by the training data (latent extent of dim 1)."""
+        lo = self.latent_to_radius(float(np.min(self.ukr.X_[:, RADIUS_DIM])))
+        hi = self.latent_to_radius(float(np.max(self.ukr.X_[:, RADIUS_DIM])))
+        return float(lo), float(hi)
+
+    @property
+    def radius_scale(self) -> float:
+        """Latent units per cm (slope of the radius map; constant if it is linear)."""
+        d_lat = self.radius_knots_latent[-1] - self.radius_knots_latent[0]
+        return float(d_lat / (self.radius_knots_cm[-1] - self.radius_knots_cm[0]))
+
+    def radius_to_latent(self, radius_cm: Any) -> np.ndarray:
+        return _interp_linear(np.asarray(radius_cm, dtype=np.float64), self.radius_knots_cm,
+                              self.radius_knots_latent)  # fmt: skip
+
+    def latent_to_radius(self, latent: Any) -> np.ndarray:
+        return _interp_linear(np.asarray(latent, dtype=np.float64), self.radius_knots_latent,
+                              self.radius_knots_cm)  # fmt: skip
+
+    def phase_to_latent(self, phase: Any) -> np.ndarray:
+        """Phase (0 = 0 %, 1 = 100 %) -> latent time. Wrapped (periodic) or clipped to [0, 1]."""
+        phase = np.asarray(phase, dtype=np.float64)
+        phase = np.mod(phase, 1.0) if self.is_periodic else np.clip(phase, 0.0, 1.0)
+        return self.phase_origin + self.phase_span * phase
+
+    def latent_to_phase(self, latent: Any) -> np.ndarray:
+        phase = (np.asarray(latent, dtype=np.float64) - self.phase_origin) / self.phase_span
+        return np.mod(phase, 1.0) if self.is_periodic else np.clip(phase, 0.0, 1.0)
+
+    def to_latent(self, phase: Any, radius_cm: Any) -> np.ndarray:
+        """(..., 2) latent points for broadcast ``phase`` and ``radius_cm``."""
+        p, r = np.broadcast_arrays(np.asarray(phase, float), np.asarray(radius_cm, float))
+        return np.stack([self.phase_to_latent(p), self.radius_to_latent(r)], axis=-1)
+
+    # --- computing -----------------------------------------------------------------------
+    def evaluate(self, phase: Any, radius_cm: Any) -> np.ndarray:
+        """Posture(s) [rad] at ``phase`` in [0, 1] and ``radius_cm``: shape (..., D)."""
+        Z = self.to_latent(phase, radius_cm)
+        Z = _as_float_array(Z, "phase/radius_cm")
+        flat = Z.reshape(-1, 2)
+        out = np.asarray(self.ukr.inverse_transform(flat))
+        return out.reshape(*Z.shape[:-1], out.shape[-1])
+
+    def project(self, postures: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Posture(s) (..., D) -> (phase, radius_cm, residual [rad, Euclidean norm])."""
+        Y = _as_float_array(postures, "postures")
+        flat = Y.reshape(-1, Y.shape[-1])
+        X, residuals = self.ukr.transform(flat, return_residuals=True)
+        shape = Y.shape[:-1]
+        phase = self.latent_to_phase(X[:, TIME_DIM]).reshape(shape)
+        radius = self.latent_to_radius(X[:, RADIUS_DIM]).reshape(shape)
+        return phase, radius, np.asarray(residuals, dtype=np.float64).reshape(shape)
+
+    def project_phase(self, postures: Any, radius_cm: float) -> tuple[np.ndarray, np.ndarray]:
+        """Best phase of each posture (n, D) at a fixed radius -> (phase (n,), residual (n,)).
+
+        A dense grid over the phase followed by a parabolic refinement (used for the
+        phase alignment of held-out demonstrations, and by a controller that knows the radius).
+        """
+        Y = _as_float_array(postures, "postures")
+        single = Y.ndim == 1
+        Y = np.atleast_2d(Y)
+        g = _PHASE_GRID
+        grid = np.arange(g) / g if self.is_periodic else np.linspace(0.0, 1.0, g)
+        F = self.evaluate(grid, radius_cm)  # (g, D)
+        d2 = (
+            np.sum(Y * Y, axis=1)[:, None] - 2.0 * Y @ F.T + np.sum(F * F, axis=1)[None, :]
+        )  # (n, g)
+        best = np.argmin(d2, axis=1)
+        step = grid[1] - grid[0]
+        rows = np.arange(len(Y))
+        if self.is_periodic:
+            lo, hi = (best - 1) % g, (best + 1) % g
+        else:
+            lo, hi = np.clip(best - 1, 0, g - 1), np.clip(best + 1, 0, g - 1)
+        f0, fl, fh = d2[rows, best], d2[rows, lo], d2[rows, hi]
+        denom = fl - 2.0 * f0 + fh
+        inner = (lo != best) & (hi != best) & (denom > 0)
+        offset = np.where(inner, 0.5 * (fl - fh) / np.where(denom > 0, denom, 1.0), 0.0)
+        phase = grid[best] + np.clip(offset, -1.0, 1.0) * step
+        phase = np.mod(phase, 1.0) if self.is_periodic else np.clip(phase, 0.0, 1.0)
+        residual = np.linalg.norm(Y - self.evaluate(phase, radius_cm), axis=1)
+        # Keep the grid point where the refinement did not help (non-quadratic neighbourhood).
+        worse = residual**2 > f0 + 1e-15
+        if np.any(worse):
+            phase[worse] = grid[best[worse]]
+            residual[worse] = np.sqrt(np.maximum(f0[worse], 0.0))
+        return (phase[0], residual[0]) if single else (phase, residual)
+
+    def trajectory(self, radius_cm: float, steps: int = 100) -> tuple[np.ndarray, np.ndarray]:
+        """One movement cycle at ``radius_cm``: (phase (steps,), postures (steps, D)).
+
+        Paper manifold: phases 0 .. 1 inclusive (the next step jumps back to 0).
+        Periodic manifold: phases k / steps, k = 0 .. steps - 1 (the next step is phase 0).
+        """
+        steps = int(steps)
+        if steps < 2:
+            raise ManifoldError(f"steps must be at least 2, got {steps}")
+        phase = np.arange(steps) / steps if self.is_periodic else np.linspace(0.0, 1.0, steps)
+        return phase, self.evaluate(phase, radius_cm)
+
+    # --- serialisation ---------------------------------------------------------------------
+    def conventions(self) -> dict[str, Any]:
+        """The conventions as a JSON-able dict (``manifold.<key>`` params in :meth:`to_dict`)."""
+        return {
+            "version": CONVENTIONS_VERSION,
+            "method": self.method,
+            "task": self.task,
+            "time_dim": TIME_DIM,
+            "radius_dim": RADIUS_DIM,
+            "periodic": self.is_periodic,
+            "phase_origin": self.phase_origin,
+            "phase_span": self.phase_span,
+            "radius_scale": self.radius_scale,
+            "radius_knots_cm": [float(v) for v in self.radius_knots_cm],
+            "radius_knots_latent": [float(v) for v in self.radius_knots_latent],
+            "latent_units": "dim 0: phase_origin + phase_span * phase; dim 1: radius map of cm",
+            **self.extra,
+        }
+
+    def metrics(self) -> dict[str, float]:
+        """The numeric conventions as ``manifold.*`` metrics (for stores that keep only floats).
+
+        Enough to rebuild the conventions with :meth:`from_ukr_and_metrics` when the radius
+        map is linear.
+        """
+        return {
+            f"{PREFIX}phase_origin": self.phase_origin,
+            f"{PREFIX}phase_span": self.phase_span,
+            f"{PREFIX}radius_scale": self.radius_scale,
+            f"{PREFIX}radius_offset": float(
+                self.radius_knots_latent[0] - self.radius_scale * self.radius_knots_cm[0]
+            ),
+            f"{PREFIX}periodic": float(self.is_periodic),
+            f"{PREFIX}structured": float(self.method == "structured"),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """``UKR.to_dict()`` whose ``params`` also hold :meth:`conventions` as ``manifold.*``."""
+        doc = dict(self.ukr.to_dict())
+        params = dict(doc.get("params") or {})
+        params.update({f"{PREFIX}{k}": v for k, v in self.conventions().items()})
+        doc["params"] = params
+        return doc
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> Manifold:
+        """Read :meth:`to_dict` output; a plain UKR document gets the default conventions."""
+        if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
+            raise ManifoldError("a manifold document is a dict with 'params'")
+        params = dict(doc["params"])
+        conv = {k[len(PREFIX) :]: params.pop(k) for k in list(params) if k.startswith(PREFIX)}
+        ukr = UKR.from_dict({**doc, "params": params})
+        if not conv:
+            return cls.from_ukr(ukr, method="structured" if _time_periodic(ukr) else "paper")
+        if int(conv.get("version", 0)) > CONVENTIONS_VERSION:
+            raise ManifoldError(f"manifold conventions version {conv['version']} is too new")
+        if int(conv.get("time_dim", 0)) != TIME_DIM or int(conv.get("radius_dim", 1)) != RADIUS_DIM:
+            raise ManifoldError("only time_dim=0 and radius_dim=1 are supported")
+        known = {
+            "version", "method", "task", "time_dim", "radius_dim", "periodic", "phase_origin",
+            "phase_span", "radius_scale", "radius_knots_cm", "radius_knots_latent", "latent_units",
+        }  # fmt: skip
+        try:
+            return cls(
+                ukr=ukr,
+                method=str(conv.get("method", "paper")),
+                phase_origin=float(conv["phase_origin"]),
+                phase_span=float(conv["phase_span"]),
+                radius_knots_cm=np.asarray(conv["radius_knots_cm"], dtype=np.float64),
+                radius_knots_latent=np.asarray(conv["radius_knots_latent"], dtype=np.float64),
+                task=str(conv.get("task", "cap-turning")),
+                extra={k: v for k, v in conv.items() if k not in known},
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ManifoldError(f"malformed 'manifold' entry: {exc}") from None
+
+    @classmethod
+    def from_ukr_and_metrics(
+        cls, ukr: UKR, metrics: dict[str, float], *, task: str = "cap-turning"
+    ) -> Manifold:
+        """Rebuild from a UKR and the ``manifold.*`` entries of :meth:`metrics`."""
+        get = metrics.get
+        scale = float(get(f"{PREFIX}radius_scale", 1.0))
+        offset = float(get(f"{PREFIX}radius_offset", 0.0))
+        method = "structured" if get(f"{PREFIX}structured", 0.0) else "paper"
+        m = cls.from_ukr(
+            ukr,
+            method=method,
+            radius_scale=scale,
+            phase_origin=get(f"{PREFIX}phase_origin"),
+            task=task,
+        )
+        if f"{PREFIX}phase_span" in metrics and not m.is_periodic:
+            m.phase_span = float(metrics[f"{PREFIX}phase_span"])
+        m.radius_knots_latent = m.radius_knots_latent + offset
+        return m
+
+    @classmethod
+    def from_ukr(
+        cls,
+        ukr: UKR,
+        *,
+        method: str,
+        radius_scale: float = 1.0,
+        phase_origin: float | None = None,
+        task: str = "cap-turning",
+    ) -> Manifold:
+        """Wrap a fitted UKR with linear conventions.
+
+        Time: periodic -> period as span (origin ``phase_origin`` or 0); bounded -> the
+        latent extent of the training data. Radius: ``latent = radius_scale * cm``.
+        """
+        X = ukr.X_
+        period = _time_periodic(ukr)
+        if period is not None:
+            origin = 0.0 if phase_origin is None else float(phase_origin)
+            span = float(period)
+        else:
+            lo, hi = float(np.min(X[:, TIME_DIM])), float(np.max(X[:, TIME_DIM]))
+            origin = lo if phase_origin is None else float(phase_origin)
+            span = hi - origin
+        s = float(radius_scale)
+        return cls(
+            ukr=ukr,
+            method=method,
+            phase_origin=origin,
+            phase_span=span,
+            radius_knots_cm=np.array([0.0, 1.0]),
+            radius_knots_latent=np.array([0.0, s]),
+            task=task,
+        )
+
+
+def _time_periodic(ukr: UKR) -> float | None:
+    periodic = getattr(ukr, "periodic", None) or {}
+    return {int(k): float(v) for k, v in periodic.items()}.get(TIME_DIM)
+
+
+def _interp_linear(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """np.interp with linear extrapolation beyond the end knots."""
+    y = np.interp(x, xp, fp)
+    lo_slope = (fp[1] - fp[0]) / (xp[1] - xp[0])
+    hi_slope = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
+    y = np.where(x < xp[0], fp[0] + (x - xp[0]) * lo_slope, y)
+    y = np.where(x > xp[-1], fp[-1] + (x - xp[-1]) * hi_slope, y)
+    return y if y.ndim else y[()]
+
+
+# --- module-level helpers (for consumers holding a Manifold) -------------------------------
+def radius_to_latent(manifold: Manifold, radius_cm: Any) -> np.ndarray:
+    return manifold.radius_to_latent(radius_cm)
+
+
+def latent_to_radius(manifold: Manifold, latent: Any) -> np.ndarray:
+    return manifold.latent_to_radius(latent)
+
+
+def phase_to_latent(manifold: Manifold, phase: Any) -> np.ndarray:
+    return manifold.phase_to_latent(phase)
+
+
+def latent_to_phase(manifold: Manifold, latent: Any) -> np.ndarray:
+    return manifold.latent_to_phase(latent)
+
+
+__all__ = [
+    "Manifold",
+    "ManifoldError",
+    "latent_to_phase",
+    "latent_to_radius",
+    "phase_to_latent",
+    "radius_to_latent",
+]
