@@ -134,7 +134,14 @@ def wait_alive(
 
 # --- publishing and replying ---------------------------------------------------------
 def put_json(session: zenoh.Session, key: str, message: Message) -> None:
-    session.put(key, message.encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
+    # Control messages (demos, announcements, progress) must not be dropped under
+    # load: zenoh's default for put is DROP.
+    session.put(
+        key,
+        message.encode(),
+        encoding=zenoh.Encoding.APPLICATION_JSON,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
 
 
 def reply_json(query: zenoh.Query, message: Message, key: str | None = None) -> None:
