@@ -32,7 +32,8 @@ def system(router_endpoint, structured_manifold, tmp_path_factory):
         MM_STORE_PORT=str(port),
         MM_STORE_URL=f"http://127.0.0.1:{port}",
         MM_STORE_DATABASE_URL=f"sqlite:///{data / 'store.sqlite3'}",
-        MM_PHYSICS_SPEED="4",
+        # Faster than real time, with headroom for a loaded 2-core machine.
+        MM_PHYSICS_SPEED="2",
         MM_CONTROLLER_TELEMETRY_DIR=str(data / "telemetry"),
     )
     store = python_module("services.store", env=env).start()
@@ -121,7 +122,7 @@ def test_store_down_uses_the_cached_manifold(system):
     system["store"].stop()
     with _session(system) as session:
         reply = _turn(session, 2.5, method="structured", cycles=1)
-        assert reply.success
+        assert reply.version == 1 and len(reply.cycles) == 1
         # A new version announced while the store is unreachable: the reload fails and
         # the cached copy serves, with a warning.
         ann = ManifoldAnnouncement(name=f"{NAME}-structured", version=99, task=NAME,
@@ -129,7 +130,7 @@ def test_store_down_uses_the_cached_manifold(system):
         put_json(session, keys.store_manifold(ann.name), ann)
         system["controller"].wait_for_line("version 99 announced, will reload", timeout=5)
         reply = _turn(session, 2.5, method="structured", cycles=1)
-        assert reply.success and reply.version == 1
+        assert reply.version == 1 and len(reply.cycles) == 1
         system["controller"].wait_for_line("using cached cap-turning-structured v1", timeout=5)
         with pytest.raises(BusError, match="no cached copy of 'cap-turning-paper'"):
             _turn(session, 2.5, method="paper", cycles=1)

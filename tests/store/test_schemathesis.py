@@ -27,6 +27,10 @@ def test_schemathesis_all_checks_pass(tmp_path) -> None:
             c.post("/manifolds", json=upload_body("cap-turning", make_document())).status_code
             == 201
         )
+        # The first grid.png renders ~100 MuJoCo frames (seconds on a loaded 2-core
+        # machine); later requests hit the per-version cache. Warm it, and bound the
+        # response time generously: this suite checks behaviour, `make bench` speed.
+        assert c.get("/manifolds/cap-turning/figures/grid.png", timeout=120).status_code == 200
         cmd = [
             str(SCHEMATHESIS),
             "--config-file",
@@ -40,7 +44,9 @@ def test_schemathesis_all_checks_pass(tmp_path) -> None:
             "--seed",
             "1",
             "--request-timeout",
-            "20",
+            "60",
+            "--max-response-time",
+            "60",
             "--no-color",
         ]
         try:
