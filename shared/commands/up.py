@@ -5,6 +5,9 @@ liveliness token before the launcher reports the system up. A child that dies
 is reported loudly and not restarted. Ctrl-C / SIGTERM stops every child
 (SIGTERM, then SIGKILL after a grace period); children also get SIGTERM from
 the kernel if the launcher itself is killed, so none is left orphaned.
+
+:class:`Supervisor` is that supervision on its own (start, wait for the ready line or
+the liveliness token, report deaths, stop all); ``manifolds demo`` uses it too.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from shared.bus import BusError, open_session, shutdown_on_signals, wait_alive
@@ -45,6 +49,9 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
 
 @dataclass
 class Child:
+    """One supervised process. Its output goes line by line to ``sink`` (default: printed
+    with a ``name |`` prefix); ``ready_marker`` sets ``ready`` when a line starts with it."""
+
     name: str
     argv: list[str]
     service: str | None = None  # liveliness service name, None for the router
@@ -53,11 +60,13 @@ class Child:
     ready: threading.Event = field(default_factory=threading.Event)
     ready_marker: str | None = None
     reported_exit: bool = False
+    env: dict[str, str] | None = None  # extra variables for this child only
+    sink: Callable[[str, str], None] | None = None  # (name, line)
 
     def start(self, env: dict[str, str]) -> None:
         self.proc = subprocess.Popen(
             self.argv,
-            env=env,
+            env=dict(env, **(self.env or {})),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -73,10 +82,86 @@ class Child:
             line = line.rstrip("\n")
             if self.ready_marker and line.startswith(self.ready_marker):
                 self.ready.set()
-            print(f"{self.name:>12} | {line}", flush=True)
+            if self.sink is not None:
+                self.sink(self.name, line)
+            else:
+                print(f"{self.name:>12} | {line}", flush=True)
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+
+class Supervisor:
+    """Starts children, waits for them to be alive, reports deaths, stops them all.
+
+    ``manifolds up`` and ``manifolds demo`` share it. ``stop_all`` stops the services
+    in reverse start order and the router (a child with ``service=None`` named
+    ``router``) last, so services close their sessions cleanly.
+    """
+
+    def __init__(self, env: dict[str, str] | None = None, logger: logging.Logger = log) -> None:
+        self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.log = logger
+        self.started: list[Child] = []
+
+    def start(self, child: Child) -> Child:
+        child.start(self.env)
+        self.started.append(child)
+        return child
+
+    def wait_ready(self, child: Child, timeout_s: float, stop: threading.Event) -> bool:
+        """Wait for ``child.ready`` (its ready marker line); False if it died or timed out."""
+        deadline = time.monotonic() + timeout_s
+        while not child.ready.wait(0.1):
+            if not child.alive():
+                self.log.error("%s exited with code %s", child.name, child.proc.returncode)
+                return False
+            if stop.is_set() or time.monotonic() > deadline:
+                self.log.error("%s did not become ready", child.name)
+                return False
+        return True
+
+    def wait_alive(
+        self, session, child: Child, timeout_s: float, stop: threading.Event | None = None
+    ) -> bool:
+        """Wait for the child's liveliness token; False if it died, timed out or ``stop``."""
+        stop = stop or threading.Event()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not stop.is_set():
+            if not child.alive():
+                self.log.error(
+                    "%s exited with code %s before it was alive",
+                    child.name,
+                    child.proc.returncode,
+                )
+                return False
+            if wait_alive(session, child.service, child.instance, timeout_s=0.5):
+                self.log.info("%s alive", child.name)
+                return True
+        if not stop.is_set():
+            self.log.error("%s not alive after %.0f s", child.name, timeout_s)
+        return False
+
+    def newly_dead(self) -> list[Child]:
+        """Children that exited since the last call (each reported once)."""
+        dead = []
+        for child in self.started:
+            if not child.alive() and not child.reported_exit:
+                child.reported_exit = True
+                dead.append(child)
+        return dead
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        routers = [c for c in self.started if c.service is None and c.name == "router"]
+        services = [c for c in reversed(self.started) if c not in routers]
+        _stop_all(services, grace_s)
+        _stop_all(routers, grace_s)
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -141,26 +226,20 @@ def run(args: argparse.Namespace) -> int:
     bus = load(BusSettings)
     router_settings = load(RouterSettings)
     children = _children(args)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
     router = None
     if not args.no_router:
         router = Child("router", [sys.executable, "-m", "shared.commands.router"])
         router.ready_marker = "router ready"
     t0 = time.monotonic()
+    supervisor = Supervisor()
     with shutdown_on_signals() as stop:
-        started: list[Child] = []
         try:
             if router is not None:
-                router.start(env)
-                started.append(router)
+                supervisor.start(router)
                 log.info("router starting on %s", ",".join(router_settings.listen))
-                while not router.ready.wait(0.1):
-                    if not router.alive():
-                        log.error("router exited with code %s", router.proc.returncode)
-                        return 1
-                    if stop.is_set() or time.monotonic() - t0 > args.timeout:
-                        log.error("router did not become ready")
-                        return 1
+                remaining = args.timeout - (time.monotonic() - t0)
+                if not supervisor.wait_ready(router, remaining, stop):
+                    return 1
             try:
                 session = open_session(bus)
             except BusError as exc:
@@ -168,10 +247,9 @@ def run(args: argparse.Namespace) -> int:
                 return 2
             with session:
                 for child in children:
-                    child.start(env)
-                    started.append(child)
+                    supervisor.start(child)
                 for child in children:
-                    if not _wait_child(session, child, args.timeout, stop):
+                    if not supervisor.wait_alive(session, child, args.timeout, stop):
                         return 1
                 names = ", ".join(c.name for c in children) or "no services"
                 log.info("up in %.1f s: router + %s", time.monotonic() - t0, names)
@@ -179,37 +257,17 @@ def run(args: argparse.Namespace) -> int:
                 if args.exit_when_up:
                     return 0
                 while not stop.wait(0.2):
-                    for child in started:
-                        if not child.alive() and not child.reported_exit:
-                            child.reported_exit = True
-                            log.error(
-                                "%s exited with code %s (not restarted)",
-                                child.name,
-                                child.proc.returncode,
-                            )
+                    for child in supervisor.newly_dead():
+                        log.error(
+                            "%s exited with code %s (not restarted)",
+                            child.name,
+                            child.proc.returncode,
+                        )
                     if router is not None and not router.alive():
                         log.error("the router is gone: stopping everything")
                         return 1
             return 0
         finally:
             # Services first, the router last, so services close their sessions cleanly.
-            _stop_all([c for c in reversed(started) if c is not router])
-            if router is not None:
-                _stop_all([router])
+            supervisor.stop_all()
             log.info("stopped (ran %.1f s)", time.monotonic() - t0)
-
-
-def _wait_child(session, child: Child, timeout_s: float, stop: threading.Event) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not stop.is_set():
-        if not child.alive():
-            log.error(
-                "%s exited with code %s before it was alive", child.name, child.proc.returncode
-            )
-            return False
-        if wait_alive(session, child.service, child.instance, timeout_s=0.5):
-            log.info("%s alive", child.name)
-            return True
-    if not stop.is_set():
-        log.error("%s not alive after %.0f s", child.name, timeout_s)
-    return False
