@@ -18,15 +18,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import socket
-import subprocess
 import sys
 import time
-from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
+
+from bench._procs import free_port, service
 
 REPEATS = 3
 PROMP_VARIANTS = ((12, 1), (12, 2), (12, 3))  # (n_weights_per_dim, n_components)
@@ -74,59 +71,21 @@ def loro_table(ds) -> str:
 
 
 # --- turning through the physics --------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextmanager
-def _proc(module: str, env: dict[str, str], ready: str):
-    p = subprocess.Popen(
-        [sys.executable, "-m", module],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        bufsize=1,
-        cwd=Path(__file__).resolve().parents[1],
-    )
-    try:
-        deadline = time.monotonic() + 60
-        for line in p.stdout:  # type: ignore[union-attr]
-            if ready in line:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"{module} did not start")
-        else:
-            raise RuntimeError(f"{module} exited: rc {p.wait()}")
-        yield p
-    finally:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        if p.stdout:
-            p.stdout.close()
-
-
 def turning_table(ds, cycles: int = 3) -> str:
     from services.trainer.blas import blas_threads
     from shared import bus
     from shared.baseline import turning_comparison
     from shared.settings import BusSettings
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
     base.update(MM_ROUTER_LISTEN=endpoint, MM_BUS_CONNECT=endpoint, PYTHONUNBUFFERED="1")
     hand = "bench-baseline"
     env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND=hand)
     with (
-        _proc("shared.commands.router", base, "router ready"),
+        service("shared.commands.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
-        _proc("services.physics", env, "physics ready"),
+        service("services.physics", env, "physics ready"),
         blas_threads(1),
     ):
         rows = turning_comparison(session, ds, cycles=cycles, hand=hand)

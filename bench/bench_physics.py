@@ -17,53 +17,13 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
-import subprocess
-import sys
 import time
-from contextlib import contextmanager
 
 import numpy as np
 
+from bench._procs import free_port, service
+
 STEP_S = 0.002
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextmanager
-def _proc(module: str, env: dict[str, str], ready: str):
-    p = subprocess.Popen(
-        [sys.executable, "-m", module],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        bufsize=1,
-    )
-    try:
-        deadline = time.monotonic() + 60
-        for line in p.stdout:  # type: ignore[union-attr]
-            if ready in line:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"{module} did not start")
-        else:
-            raise RuntimeError(f"{module} exited: rc {p.wait()}")
-        yield p
-    finally:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        if p.stdout:
-            p.stdout.close()
 
 
 def bench_sim() -> list[tuple[str, float]]:
@@ -116,19 +76,19 @@ def bench_service(seconds: float) -> dict[str, object]:
     from shared.messages import HandState, PhysicsInfo
     from shared.settings import BusSettings
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
     base.update(MM_ROUTER_LISTEN=endpoint, MM_BUS_CONNECT=endpoint, PYTHONUNBUFFERED="1")
     out: dict[str, object] = {}
     _, plan = CapTurnCycle(cap_radius_cm=2.5).postures(rate_hz=250, n_cycles=3)
     with (
-        _proc("shared.commands.router", base, "router ready"),
+        service("shared.commands.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
         if True:  # keeps the two phases visually grouped
             # --- lockstep -------------------------------------------------------------
             env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="ls")
-            with _proc("services.physics", env, "physics ready"):
+            with service("services.physics", env, "physics ready"):
                 bus.query(session, keys.physics_reset("ls"), b'{"cap_radius_cm": 2.5}')
                 t0 = time.perf_counter()
                 for chunk in np.array_split(plan, len(plan) // 110):
@@ -145,7 +105,7 @@ def bench_service(seconds: float) -> dict[str, object]:
             # --- real time --------------------------------------------------------------
             for speed, duration in ((1.0, seconds), (10.0, min(10.0, seconds))):
                 env = dict(base, MM_PHYSICS_SPEED=str(speed), MM_PHYSICS_WATCHDOG_S="0")
-                with _proc("services.physics", env, "physics ready"):
+                with service("services.physics", env, "physics ready"):
                     sub = session.declare_subscriber(
                         keys.hand_state(), zenoh.handlers.FifoChannel(1 << 16)
                     )

@@ -20,7 +20,7 @@ import zenoh
 
 from shared import keys
 from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ErrorReply, Message, MessageError
-from shared.settings import BusSettings, RouterSettings
+from shared.settings import BusSettings, RouterSettings, fail
 
 log = logging.getLogger("mm.bus")
 
@@ -77,6 +77,14 @@ def open_session(settings: BusSettings | None = None) -> zenoh.Session:
             f"within {settings.connect_timeout_ms} ms (is `manifolds router` running?): "
             f"{str(exc).split(' at ')[0]}"
         ) from None
+
+
+def open_session_or_fail(settings: BusSettings) -> zenoh.Session:
+    """:func:`open_session`, exiting with the one-line error (service start-up)."""
+    try:
+        return open_session(settings)
+    except BusError as exc:
+        fail(str(exc))
 
 
 def open_router(settings: RouterSettings | None = None) -> zenoh.Session:

@@ -18,16 +18,15 @@ import zenoh
 
 from shared import keys
 from shared.bus import (
-    BusError,
     DropCounter,
     declare_alive,
     decode_or_drop,
     hot_publisher,
-    open_session,
+    open_session_or_fail,
     shutdown_on_signals,
 )
 from shared.messages import decode_joints, encode_joints
-from shared.settings import BusSettings, SettingsError, load
+from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.probe")
 
@@ -39,36 +38,26 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shared.probe", description=__doc__)
     parser.add_argument("--instance", default=None, help="instance id (default MM_BUS_INSTANCE)")
     args = parser.parse_args(argv)
-    try:
-        bus = load(BusSettings, **({"instance": args.instance} if args.instance else {}))
-    except SettingsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    bus = load_or_fail(BusSettings, **({"instance": args.instance} if args.instance else {}))
     drops = DropCounter(log)
-    with shutdown_on_signals() as stop:
-        try:
-            session = open_session(bus)
-        except BusError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        with session:
-            out = hot_publisher(session, keys.probe_out(bus.instance))
-            sub = session.declare_subscriber(
-                keys.probe_in(bus.instance), zenoh.handlers.FifoChannel(256)
+    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
+        out = hot_publisher(session, keys.probe_out(bus.instance))
+        sub = session.declare_subscriber(
+            keys.probe_in(bus.instance), zenoh.handlers.FifoChannel(256)
+        )
+        token = declare_alive(session, "probe", bus.instance)
+        log.info("probe %s alive", bus.instance)
+        while not stop.is_set():
+            sample = sub.try_recv()
+            if sample is None:
+                stop.wait(0.002)
+                continue
+            q = decode_or_drop(
+                decode_joints, sample.payload.to_bytes(), str(sample.key_expr), drops
             )
-            token = declare_alive(session, "probe", bus.instance)
-            log.info("probe %s alive", bus.instance)
-            while not stop.is_set():
-                sample = sub.try_recv()
-                if sample is None:
-                    stop.wait(0.002)
-                    continue
-                q = decode_or_drop(
-                    decode_joints, sample.payload.to_bytes(), str(sample.key_expr), drops
-                )
-                if q is not None:
-                    out.put(encode_joints(q))
-            token.undeclare()
+            if q is not None:
+                out.put(encode_joints(q))
+        token.undeclare()
     return 0
 
 

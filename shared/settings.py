@@ -8,7 +8,7 @@ variable ``MM_<GROUP>_<FIELD>``. The defaults serve a single machine.
 from __future__ import annotations
 
 import sys
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, NoReturn, TypeVar
 
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -97,7 +97,15 @@ def load(cls: type[S], **overrides: Any) -> S:
         raise SettingsError(f"invalid setting {variable}: {err['msg']}") from None
 
 
-def fail(message: str, code: int = 2) -> None:
+def fail(message: str, code: int = 2) -> NoReturn:
     """Print one line to stderr and exit (for CLI and service start-up errors)."""
     print(f"error: {message}", file=sys.stderr)
     raise SystemExit(code)
+
+
+def load_or_fail(cls: type[S], **overrides: Any) -> S:
+    """:func:`load`, exiting with the one-line error (service and CLI start-up)."""
+    try:
+        return load(cls, **overrides)
+    except SettingsError as exc:
+        fail(str(exc))

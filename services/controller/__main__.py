@@ -25,11 +25,10 @@ from services.controller.runner import ControllerError, TurnRunner
 from services.controller.settings import ControllerSettings
 from shared import keys
 from shared.bus import (
-    BusError,
     DropCounter,
     declare_alive,
     hot_publisher,
-    open_session,
+    open_session_or_fail,
     reply_error,
     reply_json,
     shutdown_on_signals,
@@ -37,7 +36,7 @@ from shared.bus import (
 from shared.messages import HandState, ManifoldAnnouncement, MessageError, encode_joints
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
 from shared.messages.physics import RequestError
-from shared.settings import BusSettings, SettingsError, StoreClientSettings, load
+from shared.settings import BusSettings, StoreClientSettings, load, load_or_fail
 from shared.store_client import StoreClient
 
 log = logging.getLogger("mm.controller")
@@ -205,33 +204,23 @@ def main() -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    try:
-        settings = load(ControllerSettings)
-        bus = load(BusSettings)
-        load(StoreClientSettings)
-    except SettingsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    with shutdown_on_signals() as stop:
-        try:
-            session = open_session(bus)
-        except BusError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        with session:
-            controller = Controller(session, settings)
-            turns = session.declare_queryable(
-                keys.controller_turn(settings.hand), zenoh.handlers.FifoChannel(16)
-            )
-            token = declare_alive(session, "controller", bus.instance)
-            log.info("controller for hand %s ready", settings.hand)
-            while not stop.is_set():
-                query = turns.try_recv()
-                if query is None:
-                    stop.wait(0.01)
-                    continue
-                controller.handle(query)
-            token.undeclare()
+    settings = load_or_fail(ControllerSettings)
+    bus = load_or_fail(BusSettings)
+    load_or_fail(StoreClientSettings)
+    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
+        controller = Controller(session, settings)
+        turns = session.declare_queryable(
+            keys.controller_turn(settings.hand), zenoh.handlers.FifoChannel(16)
+        )
+        token = declare_alive(session, "controller", bus.instance)
+        log.info("controller for hand %s ready", settings.hand)
+        while not stop.is_set():
+            query = turns.try_recv()
+            if query is None:
+                stop.wait(0.01)
+                continue
+            controller.handle(query)
+        token.undeclare()
     return 0
 
 

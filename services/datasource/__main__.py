@@ -29,7 +29,7 @@ from shared.messages.demos import (
     RecordReply,
     RecordRequest,
 )
-from shared.settings import BusSettings, SettingsError, load
+from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.datasource")
 
@@ -165,13 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    try:
-        settings = load(DatasourceSettings)
-        bus_settings = load(BusSettings)
-    except SettingsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return run(settings, bus_settings)
+    return run(load_or_fail(DatasourceSettings), load_or_fail(BusSettings))
 
 
 if __name__ == "__main__":

@@ -9,15 +9,12 @@ from contextlib import nullcontext
 from services.store.app import create_app
 from services.store.server import StoreServer
 from services.store.settings import StoreSettings
-from shared.settings import BusSettings, SettingsError, fail, load
+from shared.settings import BusSettings, load_or_fail
 
 
 def main() -> int:
-    try:
-        settings = load(StoreSettings)
-        bus_settings = load(BusSettings) if settings.bus else None
-    except SettingsError as exc:
-        fail(str(exc))
+    settings = load_or_fail(StoreSettings)
+    bus_settings = load_or_fail(BusSettings) if settings.bus else None
     logging.basicConfig(
         level=settings.log_level.upper(),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -25,12 +22,9 @@ def main() -> int:
     )
     session_cm = nullcontext(None)
     if bus_settings is not None:
-        from shared.bus import BusError, open_session
+        from shared.bus import open_session_or_fail
 
-        try:
-            session_cm = open_session(bus_settings)
-        except BusError as exc:
-            fail(str(exc))
+        session_cm = open_session_or_fail(bus_settings)
     with session_cm as session:
         app = create_app(settings, bus=session)
         server = StoreServer(

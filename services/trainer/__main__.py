@@ -28,10 +28,9 @@ from pydantic import ValidationError
 from services.trainer.settings import TrainerSettings
 from shared import keys
 from shared.bus import (
-    BusError,
     DropCounter,
     declare_alive,
-    open_session,
+    open_session_or_fail,
     put_json,
     reply_error,
     reply_json,
@@ -41,7 +40,7 @@ from shared.dataset import Dataset, DatasetError
 from shared.dataset import Sequence as DemoSeq
 from shared.messages import MessageError
 from shared.messages.trainer import DemoSequence, TrainProgress, TrainRequest
-from shared.settings import BusSettings, SettingsError, load
+from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.trainer")
 
@@ -199,49 +198,37 @@ def main() -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
-    try:
-        settings = load(TrainerSettings)
-        bus = load(BusSettings)
-    except SettingsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    settings = load_or_fail(TrainerSettings)
+    bus = load_or_fail(BusSettings)
     drops = DropCounter(log)
     demos = Demos(settings.max_demos)
-    with shutdown_on_signals() as stop:
-        try:
-            session = open_session(bus)
-        except BusError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        with session:
-            worker = Worker(session, settings, demos)
-            worker.start()
-            sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(1024))
-            queryable = session.declare_queryable(
-                keys.TRAINER_TRAIN, zenoh.handlers.FifoChannel(64)
-            )
-            token = declare_alive(session, "trainer", bus.instance)
-            log.info(
-                "trainer ready (instance %s, upload %s, store %s)",
-                bus.instance, "on" if settings.upload else "off", _store_url(),
-            )  # fmt: skip
-            while not stop.is_set():
-                busy = False
-                sample = sub.try_recv()
-                if sample is not None:
-                    busy = True
-                    _on_demo(sample, demos, drops)
-                query = queryable.try_recv()
-                if query is not None:
-                    busy = True
-                    _on_query(query, worker)
-                if not busy:
-                    stop.wait(0.01)
-            token.undeclare()
-            worker.jobs.put(None)
-            worker.join(timeout=2.0)
-            queryable.undeclare()
-            sub.undeclare()
+    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
+        worker = Worker(session, settings, demos)
+        worker.start()
+        sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(1024))
+        queryable = session.declare_queryable(keys.TRAINER_TRAIN, zenoh.handlers.FifoChannel(64))
+        token = declare_alive(session, "trainer", bus.instance)
+        log.info(
+            "trainer ready (instance %s, upload %s, store %s)",
+            bus.instance, "on" if settings.upload else "off", _store_url(),
+        )  # fmt: skip
+        while not stop.is_set():
+            busy = False
+            sample = sub.try_recv()
+            if sample is not None:
+                busy = True
+                _on_demo(sample, demos, drops)
+            query = queryable.try_recv()
+            if query is not None:
+                busy = True
+                _on_query(query, worker)
+            if not busy:
+                stop.wait(0.01)
+        token.undeclare()
+        worker.jobs.put(None)
+        worker.join(timeout=2.0)
+        queryable.undeclare()
+        sub.undeclare()
     log.info("trainer stopped (%d bad messages dropped)", drops.total)
     return 0
 
