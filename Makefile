@@ -24,13 +24,7 @@ $(STAMP): $(UV) uv.lock pyproject.toml
 	@touch $(STAMP)
 
 demo: setup
-	@if $(PY) -c "import shared.commands.demo" 2>/dev/null; then \
-		$(VENV)/bin/manifolds demo $(DEMO_ARGS); \
-	else \
-		$(VENV)/bin/manifolds up --exit-when-up && \
-		echo "make demo: the pipeline demo (issue 9: manifolds demo) is not built yet;" \
-		     "started and stopped the router and the installed services once."; \
-	fi
+	$(VENV)/bin/manifolds demo $(DEMO_ARGS)
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
