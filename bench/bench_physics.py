@@ -85,61 +85,60 @@ def bench_service(seconds: float) -> dict[str, object]:
         service("shared.commands.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
-        if True:  # keeps the two phases visually grouped
-            # --- lockstep -------------------------------------------------------------
-            env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="ls")
-            with service("services.physics", env, "physics ready"):
-                bus.query(session, keys.physics_reset("ls"), b'{"cap_radius_cm": 2.5}')
-                t0 = time.perf_counter()
-                for chunk in np.array_split(plan, len(plan) // 110):
-                    payload = json.dumps({"targets": chunk.tolist(), "n_steps": 2}).encode()
-                    bus.query(session, keys.physics_step("ls"), payload)
-                out["lockstep_batch"] = 2 * len(plan) / (time.perf_counter() - t0)
-                t0 = time.perf_counter()
-                n = 300
-                for q in plan[:n]:
-                    payload = json.dumps({"targets": [q.tolist()], "n_steps": 2}).encode()
-                    bus.query(session, keys.physics_step("ls"), payload)
-                out["lockstep_single"] = 2 * n / (time.perf_counter() - t0)
+        # --- lockstep -------------------------------------------------------------
+        env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="ls")
+        with service("services.physics", env, "physics ready"):
+            bus.query(session, keys.physics_reset("ls"), b'{"cap_radius_cm": 2.5}')
+            t0 = time.perf_counter()
+            for chunk in np.array_split(plan, len(plan) // 110):
+                payload = json.dumps({"targets": chunk.tolist(), "n_steps": 2}).encode()
+                bus.query(session, keys.physics_step("ls"), payload)
+            out["lockstep_batch"] = 2 * len(plan) / (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            n = 300
+            for q in plan[:n]:
+                payload = json.dumps({"targets": [q.tolist()], "n_steps": 2}).encode()
+                bus.query(session, keys.physics_step("ls"), payload)
+            out["lockstep_single"] = 2 * n / (time.perf_counter() - t0)
 
-            # --- real time --------------------------------------------------------------
-            for speed, duration in ((1.0, seconds), (10.0, min(10.0, seconds))):
-                env = dict(base, MM_PHYSICS_SPEED=str(speed), MM_PHYSICS_WATCHDOG_S="0")
-                with service("services.physics", env, "physics ready"):
-                    sub = session.declare_subscriber(
-                        keys.hand_state(), zenoh.handlers.FifoChannel(1 << 16)
-                    )
-                    time.sleep(1.0)  # settle
-                    while sub.try_recv() is not None:
-                        pass
-                    first = sub.recv()
-                    w0 = time.monotonic()
-                    s0 = HandState.decode(first.payload.to_bytes()).t
-                    count, drift, last_t, gaps = 0, [], s0, []
-                    w_last = w0
-                    while True:
-                        sample = sub.recv()
-                        w = time.monotonic()
-                        t = HandState.decode(sample.payload.to_bytes()).t
-                        count += 1
-                        gaps.append(w - w_last)
-                        w_last = w
-                        drift.append((t - s0) / speed - (w - w0))
-                        last_t = t
-                        if w - w0 >= duration:
-                            break
-                    sub.undeclare()
-                    info = PhysicsInfo.decode(bus.query(session, keys.physics_info()))
-                    wall = w_last - w0
-                    out[f"rt{speed:g}"] = {
-                        "seconds": wall,
-                        "rate": count / wall,
-                        "speed": (last_t - s0) / wall,
-                        "drift_end_ms": 1e3 * drift[-1],
-                        "drift_max_ms": 1e3 * max(abs(d) for d in drift),
-                        "gap_p99_ms": 1e3 * float(np.percentile(gaps, 99)),
-                        "overruns": info.clock.overruns,
-                    }
+        # --- real time --------------------------------------------------------------
+        for speed, duration in ((1.0, seconds), (10.0, min(10.0, seconds))):
+            env = dict(base, MM_PHYSICS_SPEED=str(speed), MM_PHYSICS_WATCHDOG_S="0")
+            with service("services.physics", env, "physics ready"):
+                sub = session.declare_subscriber(
+                    keys.hand_state(), zenoh.handlers.FifoChannel(1 << 16)
+                )
+                time.sleep(1.0)  # settle
+                while sub.try_recv() is not None:
+                    pass
+                first = sub.recv()
+                w0 = time.monotonic()
+                s0 = HandState.decode(first.payload.to_bytes()).t
+                count, drift, last_t, gaps = 0, [], s0, []
+                w_last = w0
+                while True:
+                    sample = sub.recv()
+                    w = time.monotonic()
+                    t = HandState.decode(sample.payload.to_bytes()).t
+                    count += 1
+                    gaps.append(w - w_last)
+                    w_last = w
+                    drift.append((t - s0) / speed - (w - w0))
+                    last_t = t
+                    if w - w0 >= duration:
+                        break
+                sub.undeclare()
+                info = PhysicsInfo.decode(bus.query(session, keys.physics_info()))
+                wall = w_last - w0
+                out[f"rt{speed:g}"] = {
+                    "seconds": wall,
+                    "rate": count / wall,
+                    "speed": (last_t - s0) / wall,
+                    "drift_end_ms": 1e3 * drift[-1],
+                    "drift_max_ms": 1e3 * max(abs(d) for d in drift),
+                    "gap_p99_ms": 1e3 * float(np.percentile(gaps, 99)),
+                    "overruns": info.clock.overruns,
+                }
     return out
 
 
