@@ -130,6 +130,7 @@ class TurnRunner:
         self.command_times: list[float] = []
         self._clock = CommandClock(settings.rate_hz)
         self._tracker = PostureTracker(len(JOINT_NAMES), settings.track_gain, settings.track_limit)
+        self._record = False
 
     # --- the clock -------------------------------------------------------------------------
     def _state(self) -> HandState:
@@ -147,7 +148,8 @@ class TurnRunner:
 
     def _command(self, state: HandState, q: np.ndarray, stage: str, phase: float, r: float) -> None:
         q_cmd = self._tracker.command(state.t, q, np.asarray(state.q))
-        self.telemetry.add(stage, state, phase, r, q_cmd)
+        if self._record:
+            self.telemetry.add(stage, state, phase, r, q_cmd)
         if self._clock.due(state.t):
             self.link.send(q_cmd)
             self.command_times.append(state.t)
@@ -168,6 +170,7 @@ class TurnRunner:
         telemetry_path: Path | None = None,
     ) -> TurnResult:
         wall0 = time.monotonic()
+        self._record = telemetry_path is not None  # per-sample rows only when asked for
         state = self._state()
         t_start = state.t
         r_lo, r_hi = radius_range
