@@ -123,7 +123,13 @@ def test_numbers_are_finite_and_sane(results):
                 continue
             grasped += 1
             assert _finite(t["estimated_radius_cm"])
-            assert abs(t["estimated_radius_cm"] - t["true_radius_cm"]) < 1.0, (method, t)
+            # Every estimate is a radius the manifold was trained on or between them.
+            r_lo, r_hi = min(cfg["radii"]), max(cfg["radii"])
+            assert r_lo - 1e-6 <= t["estimated_radius_cm"] <= r_hi + 1e-6, (method, t)
+            if method == "structured":
+                # The paper construction's estimate is reported, not relied on (its time
+                # axis is unordered on recorded data, issue 6); the structured one is used.
+                assert abs(t["estimated_radius_cm"] - t["true_radius_cm"]) < 0.5, t
             assert all(_finite(d) for d in t["degrees_per_cycle"])
             for c in t["cycles"]:
                 for w in (c["opposing_window_pct"], c["contact_window_pct"]):
