@@ -219,8 +219,7 @@ def test_grid_figure(store: LiveStore, reader, cap) -> None:
     if "postgres" in store.settings.database_url:
         pytest.skip("rendering does not depend on the backend; done once, on SQLite")
     r = reader.get("/manifolds/cap/figures/grid.png", params={"version": 1}, timeout=120)
-    if r.status_code == 503:
-        pytest.skip(f"rendering unavailable here: {r.json()['detail']}")
+    # Headless rendering works on these machines (EGL); a 503 here is a failure.
     assert r.status_code == 200, r.text
     assert r.content.startswith(b"\x89PNG")
     import io
