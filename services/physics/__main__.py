@@ -74,64 +74,65 @@ def _serve(
 
 def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> int:
     hand = settings.hand
-    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
-        state_pub = session.declare_publisher(
-            keys.hand_state(hand),
-            encoding=zenoh.Encoding(ENCODING_JSON),
-            express=True,
-            priority=zenoh.Priority.REAL_TIME,
-        )
-        event_pub = json_publisher(session, keys.physics_events(hand))
-        core = PhysicsCore(settings, publish_state=state_pub.put, publish_event=event_pub.put)
-        # The callback only decodes and validates into the core's pending slot
-        # (no Zenoh call, no simulation lock): every bad payload is counted,
-        # and a bad payload never displaces a good target still waiting to
-        # be applied (which a RingChannel(1) of raw samples would do).
-        session.declare_subscriber(
-            keys.hand_target(hand), lambda sample: core.on_target(sample.payload.to_bytes())
-        )
-        handlers: dict[str, tuple[Callable[[bytes | None], bytes], str]] = {
-            "reset": (core.handle_reset, ENCODING_JSON),
-            "info": (core.handle_info, ENCODING_JSON),
-            "step": (core.handle_step, ENCODING_JSON),
-            "render": (core.handle_render, ENCODING_PNG),
-        }
-        threads = []
-        for op, (handler, encoding) in handlers.items():
-            queryable = session.declare_queryable(
-                keys.physics(hand, op), zenoh.handlers.FifoChannel(64)
+    with shutdown_on_signals() as stop:
+        with open_session_or_fail(bus) as session:
+            state_pub = session.declare_publisher(
+                keys.hand_state(hand),
+                encoding=zenoh.Encoding(ENCODING_JSON),
+                express=True,
+                priority=zenoh.Priority.REAL_TIME,
             )
-            done = core.close_renderer if op == "render" else None
-            t = threading.Thread(
-                target=_serve,
-                args=(queryable, handler, encoding, op, done),
-                name=f"physics-{op}",
-                daemon=True,
+            event_pub = json_publisher(session, keys.physics_events(hand))
+            core = PhysicsCore(settings, publish_state=state_pub.put, publish_event=event_pub.put)
+            # The callback only decodes and validates into the core's pending slot
+            # (no Zenoh call, no simulation lock): every bad payload is counted,
+            # and a bad payload never displaces a good target still waiting to
+            # be applied (which a RingChannel(1) of raw samples would do).
+            session.declare_subscriber(
+                keys.hand_target(hand), lambda sample: core.on_target(sample.payload.to_bytes())
             )
-            t.start()
-            threads.append(t)
+            handlers: dict[str, tuple[Callable[[bytes | None], bytes], str]] = {
+                "reset": (core.handle_reset, ENCODING_JSON),
+                "info": (core.handle_info, ENCODING_JSON),
+                "step": (core.handle_step, ENCODING_JSON),
+                "render": (core.handle_render, ENCODING_PNG),
+            }
+            threads = []
+            for op, (handler, encoding) in handlers.items():
+                queryable = session.declare_queryable(
+                    keys.physics(hand, op), zenoh.handlers.FifoChannel(64)
+                )
+                done = core.close_renderer if op == "render" else None
+                t = threading.Thread(
+                    target=_serve,
+                    args=(queryable, handler, encoding, op, done),
+                    name=f"physics-{op}",
+                    daemon=True,
+                )
+                t.start()
+                threads.append(t)
 
-        token = declare_alive(session, "physics", bus.instance)
-        core._event("ready", f"physics {hand} ready ({settings.clock} clock)")
-        log.info(
-            "physics ready: hand %s, clock %s, speed %g, state %g Hz, cap r=%g cm",
-            hand,
-            settings.clock,
-            settings.speed,
-            settings.state_rate_hz,
-            settings.cap_radius_cm,
-        )
-        print(f"physics ready {keys.hand_state(hand)}", flush=True)
-        try:
-            if viewer:
-                _run_viewer(core, stop)
-            elif settings.clock == "realtime":
-                core.run_realtime(stop)
-            else:
-                # Lockstep: targets are taken when a step request arrives.
-                stop.wait()
-        finally:
-            token.undeclare()
+            token = declare_alive(session, "physics", bus.instance)
+            core._event("ready", f"physics {hand} ready ({settings.clock} clock)")
+            log.info(
+                "physics ready: hand %s, clock %s, speed %g, state %g Hz, cap r=%g cm",
+                hand,
+                settings.clock,
+                settings.speed,
+                settings.state_rate_hz,
+                settings.cap_radius_cm,
+            )
+            print(f"physics ready {keys.hand_state(hand)}", flush=True)
+            try:
+                if viewer:
+                    _run_viewer(core, stop)
+                elif settings.clock == "realtime":
+                    core.run_realtime(stop)
+                else:
+                    # Lockstep: targets are taken when a step request arrives.
+                    stop.wait()
+            finally:
+                token.undeclare()
         for t in threads:  # the closed session ended their channels
             t.join(timeout=2)
     log.info("physics stopped")

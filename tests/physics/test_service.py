@@ -53,7 +53,8 @@ def _start(endpoint: str, instance: str, hand: str, **env: str) -> Iterator[Proc
         proc.wait_for_line("physics ready", timeout=60)
         yield proc
         assert proc.alive(), f"physics died:\n{proc.output[-3000:]}"
-        assert proc.stop() == 0, proc.output[-3000:]
+        # Within the launcher's grace period (5 s), else `manifolds up` has to SIGKILL it.
+        assert proc.stop(timeout=5) == 0, proc.output[-3000:]
 
 
 @pytest.fixture(scope="module")
