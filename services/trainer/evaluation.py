@@ -214,9 +214,10 @@ def format_metrics(metrics: dict[str, float]) -> list[tuple[str, str]]:
     return rows
 
 
-def table(evaluations: dict[str, dict[str, float]]) -> str:
-    """A markdown table: one row per metric, one column per method."""
-    methods = list(evaluations)
+def table_cells(
+    evaluations: dict[str, dict[str, float]],
+) -> tuple[list[str], dict[str, dict[str, str]]]:
+    """Row labels (in first-seen order) and formatted cells [label][method]."""
     labels: list[str] = []
     cells: dict[str, dict[str, str]] = {}
     for method, metrics in evaluations.items():
@@ -224,6 +225,13 @@ def table(evaluations: dict[str, dict[str, float]]) -> str:
             if label not in labels:
                 labels.append(label)
             cells.setdefault(label, {})[method] = value
+    return labels, cells
+
+
+def table(evaluations: dict[str, dict[str, float]]) -> str:
+    """A markdown table: one row per metric, one column per method."""
+    methods = list(evaluations)
+    labels, cells = table_cells(evaluations)
     width = max(len(label) for label in labels) if labels else 6
     lines = [
         f"| {'metric':<{width}} | " + " | ".join(f"{m:>10}" for m in methods) + " |",

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from services.trainer.evaluation import format_metrics  # noqa: E402
+from services.trainer.evaluation import table_cells  # noqa: E402
 from shared.manifold import RADIUS_DIM, TIME_DIM, Manifold  # noqa: E402
 
 
@@ -51,13 +51,7 @@ def latent_distribution(manifold: Manifold, title: str | None = None) -> bytes:
 def evaluation_table(evaluations: dict[str, dict[str, float]], title: str = "evaluation") -> bytes:
     """The evaluation table of one or more methods as an image."""
     methods = list(evaluations)
-    labels: list[str] = []
-    cells: dict[str, dict[str, str]] = {}
-    for method, metrics in evaluations.items():
-        for label, value in format_metrics(metrics):
-            if label not in labels:
-                labels.append(label)
-            cells.setdefault(label, {})[method] = value
+    labels, cells = table_cells(evaluations)
     rows = [[cells[label].get(m, "") for m in methods] for label in labels]
     fig, ax = plt.subplots(figsize=(3.2 + 1.6 * len(methods), 0.32 * len(labels) + 0.8))
     ax.axis("off")
