@@ -33,9 +33,14 @@ from shared.bus import (
     reply_json,
     shutdown_on_signals,
 )
-from shared.messages import HandState, ManifoldAnnouncement, MessageError, encode_joints
+from shared.messages import (
+    HandState,
+    ManifoldAnnouncement,
+    MessageError,
+    RequestError,
+    encode_joints,
+)
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
-from shared.messages.physics import RequestError
 from shared.settings import BusSettings, StoreClientSettings, load, load_or_fail
 from shared.store_client import StoreClient
 

@@ -6,8 +6,7 @@ from typing import Annotated
 
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Message
-from shared.messages.physics import Request
+from shared.messages.core import FiniteFloat, Message, Request
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=100)]
 

@@ -117,3 +117,37 @@ class JointTarget(Message):
     """JSON form of a joint target, ``{"q": [24 floats]}`` [rad]."""
 
     q: Joints
+
+
+# --- requests to queryables ---------------------------------------------------------
+class RequestError(MessageError):
+    """A request that fails validation; ``field`` names the offending field (or None)."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class Request(Message):
+    """Base of the physics requests: decoding names the first bad field."""
+
+    @classmethod
+    def parse(cls, payload: bytes | str | None) -> Self:
+        """Decode a request; an empty payload means "all defaults"."""
+        if payload is None:
+            payload = b"{}"
+        if isinstance(payload, str):
+            payload = payload.encode()
+        if not payload.strip():
+            payload = b"{}"
+        try:
+            return cls.model_validate_json(payload)
+        except ValidationError as exc:
+            err = exc.errors(include_url=False, include_input=False)[0]
+            loc = [str(p) for p in err.get("loc", ())]
+            field = ".".join(loc) or None
+            if err.get("type") == "json_invalid":
+                raise RequestError(f"request is not valid JSON: {err.get('msg')}") from None
+            if err.get("type") == "model_type":
+                raise RequestError("request must be a JSON object") from None
+            raise RequestError(f"{field or '<body>'}: {err.get('msg')}", field) from None

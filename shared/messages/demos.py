@@ -12,8 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Message
-from shared.messages.physics import Request
+from shared.messages.core import FiniteFloat, Message, Request
 from shared.messages.trainer import DemoSequence
 
 RADIUS_RANGE_CM = (1.5, 4.0)  # what the scripted demonstrator turns (tested)

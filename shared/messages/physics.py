@@ -6,12 +6,12 @@ Units: angles [rad], times [s], forces [N], torques [N m], lengths as named
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Self
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from shared.hand_model import FINGERTIPS
-from shared.messages.core import FiniteFloat, Joints, Message, MessageError
+from shared.messages.core import FiniteFloat, Joints, Message, Request
 
 # Bounds repeated from shared.scene (which imports mujoco; messages must not).
 # tests/physics checks that both agree.
@@ -25,39 +25,6 @@ MAX_STEPS_PER_TARGET = 5000
 
 Camera = Literal["front", "side", "top", "closeup", "thumb"]
 Tip = Literal["ff", "mf", "rf", "lf", "th"]
-
-
-class RequestError(MessageError):
-    """A request that fails validation; ``field`` names the offending field (or None)."""
-
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
-
-
-class Request(Message):
-    """Base of the physics requests: decoding names the first bad field."""
-
-    @classmethod
-    def parse(cls, payload: bytes | str | None) -> Self:
-        """Decode a request; an empty payload means "all defaults"."""
-        if payload is None:
-            payload = b"{}"
-        if isinstance(payload, str):
-            payload = payload.encode()
-        if not payload.strip():
-            payload = b"{}"
-        try:
-            return cls.model_validate_json(payload)
-        except ValidationError as exc:
-            err = exc.errors(include_url=False, include_input=False)[0]
-            loc = [str(p) for p in err.get("loc", ())]
-            field = ".".join(loc) or None
-            if err.get("type") == "json_invalid":
-                raise RequestError(f"request is not valid JSON: {err.get('msg')}") from None
-            if err.get("type") == "model_type":
-                raise RequestError("request must be a JSON object") from None
-            raise RequestError(f"{field or '<body>'}: {err.get('msg')}", field) from None
 
 
 # --- state ----------------------------------------------------------------------------
