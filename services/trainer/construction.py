@@ -22,7 +22,7 @@ structured-UKR follow-up work): one 2-D UKR learned from all sequences at once,
 with a periodic time dimension (period 1: no jump from 100 % back to 0 %), the
 chronological-order hint on time, the parameter-constancy hint on the radius
 dimension, and the radius dimension tied to each sequence's known radius,
-scaled so that neighbouring radii are about one kernel bandwidth apart.
+scaled so that neighbouring radii are 1.5 kernel bandwidths apart.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from services.trainer.ordered import fit_order_preserving
 from shared.dataset import Dataset
 from shared.dataset import Sequence as DemoSequence
 from shared.manifold import RADIUS_DIM, TIME_DIM, Manifold
@@ -85,6 +86,8 @@ class PaperConfig:
     tol: float = 1e-6
     radius_scale: float = 1.0
     projection_window: float | None = 0.3
+    keep_order: bool = True
+    latent_margin: float | None = 0.1
     random_state: int = 0
 
 
@@ -95,8 +98,8 @@ class StructuredConfig:
     Args:
         period: period of the time dimension (phase = latent / period mod 1).
         periodic_width: kernel width of the time dimension as a fraction of the period.
-        radius_scale: latent units per cm; ``None`` = 1 / (smallest gap between radii),
-            i.e. neighbouring radii one bandwidth apart.
+        radius_scale: latent units per cm; ``None`` = 1.5 / (smallest gap between radii),
+            i.e. neighbouring radii 1.5 bandwidths apart.
         lambda_order: weight of the chronological-order hint (time must advance along
             each sequence).
         order_kind: ``"one_sided"`` (penalise backward steps) or ``"uniform"``.
@@ -273,6 +276,10 @@ def build_paper(
             random_state=cfg.random_state,
         )
 
+    bounds = None
+    if cfg.latent_margin is not None:
+        a, b = cfg.init_interval
+        bounds = (a - cfg.latent_margin * (b - a), b + cfg.latent_margin * (b - a))
     per_radius: dict[float, UKR] = {}
     previous: UKR | None = None
     for radius, seqs in groups.items():
@@ -296,7 +303,14 @@ def build_paper(
                 X0 = np.vstack([current.X_, Xs])
                 Y = np.vstack([current.Y_, Ys])
                 ids = np.concatenate([current.sequence_ids_, ids_s])
-            current = _fit(new_ukr(), Y, np.asarray(X0, dtype=np.float64), ids)
+            X0 = np.asarray(X0, dtype=np.float64)
+            if cfg.keep_order:
+                current = fit_order_preserving(
+                    Y, X0, ids, bounds=bounds, kernel=cfg.kernel, leave_out=cfg.leave_out,
+                    max_iter=cfg.max_iter, tol=cfg.tol,
+                )  # fmt: skip
+            else:
+                current = _fit(new_ukr(), Y, X0, ids)
             fits += 1
             done += 1
             progress(
@@ -334,10 +348,20 @@ def build_paper(
 
 
 # --- the structured construction ---------------------------------------------------------
+#: latent distance between the closest two radii, in kernel bandwidths
+RADIUS_SPACING = 1.5
+
+
 def default_radius_scale(radii: Sequence[float]) -> float:
-    """Latent units per cm so that the closest two radii are one bandwidth apart."""
+    """Latent units per cm so that the closest two radii are 1.5 bandwidths apart.
+
+    At 1 bandwidth the kernel averages so much across radii that the postures at the
+    smallest and largest radius are those of caps ~0.25 cm further inside the range
+    (the radius a grasp projects to is pulled inwards); at 1.5 the leave-one-out and
+    leave-one-radius-out errors are also lower (docs/trainer.md).
+    """
     r = np.unique(np.asarray(radii, dtype=np.float64))
-    return float(1.0 / np.min(np.diff(r)))
+    return float(RADIUS_SPACING / np.min(np.diff(r)))
 
 
 def build_structured(

@@ -32,7 +32,7 @@ def test_paper_first_sequence_starts_equidistant(small_dataset):
     groups = {1.5: [first], 2.0: [small_dataset.sequences[2]]}  # build_paper does not validate
     c = C.build_paper(groups, cfg)
     t = c.sequence_latents[first.sequence_id]
-    np.testing.assert_allclose(t, np.linspace(*cfg.init_interval, len(first)))
+    np.testing.assert_allclose(t, np.linspace(*cfg.init_interval, len(first)), atol=1e-12)
 
 
 def test_paper_projection_synchronises_in_time(small_dataset):
@@ -55,7 +55,7 @@ def test_structured_is_periodic_with_tied_radius(built, small_dataset):
     X, ids = m.ukr.X_, m.ukr.sequence_ids_
     radius_of = {s.sequence_id: s.radius_cm for s in small_dataset.sequences}
     scale = m.radius_scale
-    assert scale == pytest.approx(2.0)  # radii 0.5 cm apart -> one bandwidth
+    assert scale == pytest.approx(3.0)  # radii 0.5 cm apart -> 1.5 bandwidths
     np.testing.assert_allclose(X[:, RADIUS_DIM], [scale * radius_of[int(i)] for i in ids])
     np.testing.assert_allclose(
         m.latent_to_radius(X[:, RADIUS_DIM]), [radius_of[int(i)] for i in ids]
@@ -183,7 +183,24 @@ def test_structured_stays_monotonic_through_a_hold(hold_dataset):
     assert good < total
 
 
-def test_paper_loses_time_order_in_a_hold(hold_dataset):
-    """Characterises the paper's limitation seen on recorded data (docs/trainer.md)."""
+def test_paper_keeps_time_order_through_a_hold(hold_dataset):
     good, total = _monotonic(C.build(hold_dataset, "paper"))
+    assert good == total
+    # unconstrained UKR training (the literal reading of Section IV) shuffles the hold
+    unconstrained = C.PaperConfig(keep_order=False)
+    good, total = _monotonic(C.build(hold_dataset, "paper", unconstrained))
     assert good < total
+
+
+def test_paper_latent_time_stays_in_its_interval(hold_dataset):
+    cfg = C.PaperConfig()
+    c = C.build(hold_dataset, "paper", cfg)
+    a, b = cfg.init_interval
+    lo, hi = a - cfg.latent_margin * (b - a), b + cfg.latent_margin * (b - a)
+    t = c.manifold.ukr.X_[:, TIME_DIM]
+    assert np.all((t > lo) & (t < hi))
+    # every radius spans (nearly) the whole interval: equal times mean equal phases
+    radius = c.manifold.ukr.X_[:, RADIUS_DIM]
+    for r in np.unique(radius):
+        span = np.ptp(t[radius == r])
+        assert span > 0.8 * (b - a), (r, span)

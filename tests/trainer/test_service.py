@@ -107,7 +107,7 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
             assert detail["periodic"] is True
             traj = client.trajectory("cap-test", radius=2.0, steps=10)
             assert traj["postures"].shape == (10, 24)
-            assert detail["metrics"]["manifold.radius_scale"] == pytest.approx(2.0)
+            assert detail["metrics"]["manifold.radius_scale"] == pytest.approx(3.0)
             # what the controller does: the stored model plus the conventions in the metrics
             from shared.manifold import Manifold
 
