@@ -73,7 +73,12 @@ def format_reply(true_radius: float, r: TurnReply) -> str:
     lines = [
         f"manifold {r.manifold} v{r.version} ({'periodic' if r.periodic else 'non-periodic'})",
         f"cap radius: true {true_radius:.2f} cm, estimated {r.estimated_radius_cm:.2f} cm "
-        f"(error {r.estimated_radius_cm - true_radius:+.2f} cm)",
+        f"(error {r.estimated_radius_cm - true_radius:+.2f} cm)"
+        + (
+            ""
+            if r.turn_radius_cm == r.estimated_radius_cm
+            else f"; turned at {r.turn_radius_cm:.2f} cm (beyond the trained radii)"
+        ),  # fmt: skip
         f"grasp after {r.grasp_time_s:.2f} s at {r.grasp_phase_pct:.0f} % "
         f"(residual {r.projection_residual:.3f} rad)",
         f"{'cycle':>5} {'degrees':>8} {'opposing %':>13} {'any contact %':>14}",

@@ -50,8 +50,12 @@ class GraspPlan:
     and then tightens along the radius dimension from ``r_open`` to
     ``r_closed`` (smaller radius = more closed hand) until the physics reports
     an opposing contact; failing that, it follows the demonstrated squeeze a
-    little further in time at ``r_closed``. Times are relative to the start of
-    the grasp [s].
+    little further in time at ``r_closed``. ``r_open`` and ``r_closed`` may lie
+    beyond the trained radii (``r_data_min`` / ``r_data_max``): there the posture
+    is extrapolated linearly along the manifold's radius direction, so a cap the
+    manifold's largest radius already touches is approached from further out and
+    one smaller than the data is still closed on. Times are relative to the
+    start of the grasp [s].
     """
 
     manifold: ManifoldView
@@ -67,17 +71,24 @@ class GraspPlan:
     deepen_phase: float = 0.12
     hold_s: float = 0.8  # the gentle servos lag the sweep: wait at the end before giving up
     r_data_min: float | None = None  # smallest trained radius [cm]
+    r_data_max: float | None = None  # largest trained radius [cm]
+    extrapolation_cm: float = 0.5  # radius step the linear extrapolation is taken over
 
     def __post_init__(self) -> None:
-        self.q_pre = self._f(self.phase_pre, self.r_open)
+        self.q_pre = self.posture(self.phase_pre, self.r_open)
 
-    def _f(self, phase: float, radius: float) -> np.ndarray:
+    def posture(self, phase: float, radius: float) -> np.ndarray:
+        """f(phase, radius), extrapolated linearly beyond the trained radii."""
+        # Beyond the data the manifold saturates; keep opening / closing along its radius
+        # direction at the nearest trained radius (linear extrapolation).
+        edge = None
         if self.r_data_min is not None and radius < self.r_data_min:
-            # Below the data the manifold saturates; keep closing along its radius
-            # direction at the smallest trained radius (linear extrapolation).
-            r0, r1 = self.r_data_min, self.r_data_min + 0.5
-            q0, q1 = self.manifold.evaluate(np.full(2, phase % 1.0), np.array([r0, r1]))
-            return q0 + (r0 - radius) / (r1 - r0) * (q0 - q1)
+            edge, inner = self.r_data_min, self.r_data_min + self.extrapolation_cm
+        elif self.r_data_max is not None and radius > self.r_data_max:
+            edge, inner = self.r_data_max, self.r_data_max - self.extrapolation_cm
+        if edge is not None:
+            q0, q1 = self.manifold.evaluate(np.full(2, phase % 1.0), np.array([edge, inner]))
+            return q0 + (radius - edge) / (edge - inner) * (q0 - q1)
         return self.manifold.evaluate(np.array([phase % 1.0]), np.array([radius]))[0]
 
     @property
@@ -94,16 +105,16 @@ class GraspPlan:
             phase = self.phase_pre + (self.phase_contact - self.phase_pre) * smoothstep(
                 t / self.follow_s
             )
-            return self._f(phase, self.r_open), phase, self.r_open
+            return self.posture(phase, self.r_open), phase, self.r_open
         t -= self.follow_s
         if t < self.close_s:
             radius = self.r_open + (self.r_closed - self.r_open) * t / self.close_s
-            return self._f(self.phase_contact, radius), self.phase_contact, radius
+            return self.posture(self.phase_contact, radius), self.phase_contact, radius
         # Still no grip (a cap smaller than the data covers): go deeper into the
         # demonstrated squeeze at the most closed radius, then wait there.
         s = smoothstep((t - self.close_s) / self.deepen_s)
         phase = self.phase_contact + self.deepen_phase * s
-        return self._f(phase, self.r_closed), phase, self.r_closed
+        return self.posture(phase, self.r_closed), phase, self.r_closed
 
 
 # --- turning -------------------------------------------------------------------------------
@@ -255,7 +266,7 @@ class PostureTracker:
     the demonstration had. ``gain`` [1/s], ``limit`` [rad].
     """
 
-    def __init__(self, n_joints: int, gain: float = 8.0, limit: float = 0.2) -> None:
+    def __init__(self, n_joints: int, gain: float = 12.0, limit: float = 0.1) -> None:
         self.gain = gain
         self.limit = limit
         self.offset = np.zeros(n_joints)

@@ -64,6 +64,7 @@ class TurnResult:
     version: int | None
     periodic: bool
     estimated_radius_cm: float
+    turn_radius_cm: float  # the estimate, or beyond the border the grasp's radius
     grasp_phase_pct: float
     free_projection_radius_cm: float  # the plain 2-D projection, for comparison
     free_projection_phase_pct: float
@@ -179,13 +180,14 @@ class TurnRunner:
             q_start=np.asarray(state.q),
             phase_pre=phase_pre,
             phase_contact=phase_contact,
-            r_open=r_hi,
-            r_closed=r_lo - 0.5,
+            r_open=r_hi + self.settings.open_beyond_cm,
+            r_closed=r_lo - self.settings.close_beyond_cm,
             r_data_min=r_lo,
+            r_data_max=r_hi,
             approach_s=self.settings.approach_s,
             close_s=self.settings.close_s,
         )
-        # Grasp: close until thumb + finger touch, then hold a moment.
+        # Grasp: close until thumb + finger touch, press on by squeeze_cm, hold settle_s.
         contact_since: float | None = None
         hold: tuple[np.ndarray, float, float] | None = None
         while True:
@@ -196,7 +198,10 @@ class TurnRunner:
                 if t > plan.approach_s and opposing(state.touching()):
                     contact_since = state.t if contact_since is None else contact_since
                     if state.t - contact_since >= 0.02:
-                        hold = (q, phase, r)
+                        # press on as the demonstrations did: their grasp postures were
+                        # recorded while squeezing a few millimetres inside the rim
+                        r_hold = r - self.settings.squeeze_cm
+                        hold = (plan.posture(phase, r_hold), phase, r_hold)
                 else:
                     contact_since = None
                 if hold is None and t > plan.duration_s:
@@ -228,7 +233,15 @@ class TurnRunner:
             grasp_time, radius, 100 * phase_g, residual, free_radius, 100 * free_phase,
         )  # fmt: skip
         # Turn: advance time at fixed radius.
-        turn = TurnPlan(phase0=phase_g, radius_cm=radius, cycle_s=self.settings.cycle_s / speed)
+        # A projection at the border of the trained radii says only "this far or beyond":
+        # then turn at the (extrapolated) radius the grasp closed at, if that lies beyond.
+        turn_radius = radius
+        r_hold = hold[2] if hold is not None else radius
+        if (radius <= r_lo + 1e-6 and r_hold < r_lo) or (radius >= r_hi - 1e-6 and r_hold > r_hi):
+            turn_radius = r_hold
+        turn = TurnPlan(
+            phase0=phase_g, radius_cm=turn_radius, cycle_s=self.settings.cycle_s / speed
+        )
         t_turn = state.t
         t_end = turn.end_time(cycles)
         samples: list[Sample] = []
@@ -236,7 +249,7 @@ class TurnRunner:
             state = self._state()
             t = state.t - t_turn
             phase = turn.phase_at(t)
-            q = manifold.evaluate(np.array([phase % 1.0]), np.array([radius]))[0]
+            q = plan.posture(phase, turn_radius)
             samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
             self._command(state, q, "turn", phase, radius)
             if t >= t_end:
@@ -254,6 +267,7 @@ class TurnRunner:
             version=version,
             periodic=periodic,
             estimated_radius_cm=float(radius),
+            turn_radius_cm=float(turn_radius),
             grasp_phase_pct=float(100 * (phase_g % 1.0)),
             free_projection_radius_cm=free_radius,
             free_projection_phase_pct=100 * free_phase,

@@ -23,8 +23,17 @@ class ControllerSettings(MMSettings):
         default=2.2, gt=0.2, le=60, description="sim seconds per manifold cycle at speed 1"
     )
     approach_s: float = Field(default=0.6, gt=0, le=10, description="move to the pre-grasp [s]")
-    close_s: float = Field(default=1.2, gt=0, le=10, description="longest closing sweep [s]")
-    settle_s: float = Field(default=0.15, ge=0, le=5, description="hold after first contact [s]")
+    close_s: float = Field(default=1.8, gt=0, le=10, description="longest closing sweep [s]")
+    open_beyond_cm: float = Field(
+        default=0.5, ge=0, le=2, description="start closing this far beyond the largest radius [cm]"
+    )
+    close_beyond_cm: float = Field(
+        default=2.0, ge=0, le=3, description="close at most this far below the smallest radius [cm]"
+    )
+    squeeze_cm: float = Field(
+        default=0.2, ge=0, le=1, description="after contact, close this much further [cm]"
+    )
+    settle_s: float = Field(default=0.4, ge=0, le=5, description="hold after first contact [s]")
     physics_timeout_s: float = Field(
         default=1.0, gt=0, le=30, description="stop streaming when physics is gone this long"
     )
@@ -32,10 +41,10 @@ class ControllerSettings(MMSettings):
         default=5.0, gt=0, le=120, description="no state for this long (wall clock) is an error"
     )
     track_gain: float = Field(
-        default=8.0, ge=0, le=100, description="integral gain of the posture tracking [1/s]"
+        default=12.0, ge=0, le=100, description="integral gain of the posture tracking [1/s]"
     )
     track_limit: float = Field(
-        default=0.2, ge=0, le=1.0, description="bound of the tracking offset per joint [rad]"
+        default=0.1, ge=0, le=1.0, description="bound of the tracking offset per joint [rad]"
     )
     max_cycles: int = Field(default=50, ge=1, le=10_000)
     telemetry_dir: Path = Field(default=Path("data/telemetry"))

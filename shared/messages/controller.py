@@ -52,6 +52,10 @@ class TurnReply(Message):
     version: int | None
     periodic: bool
     estimated_radius_cm: FiniteFloat
+    turn_radius_cm: FiniteFloat = Field(
+        description="radius the cap was turned at: the estimate, or, when the projection sits "
+        "at the border of the trained radii, the (extrapolated) radius the grasp closed at"
+    )
     grasp_phase_pct: FiniteFloat
     free_projection_radius_cm: FiniteFloat = Field(
         description="radius of the plain 2-D projection of the grasp posture (for comparison)"

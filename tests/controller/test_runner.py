@@ -13,9 +13,9 @@ from services.controller.settings import ControllerSettings
 from tests.controller.simlink import SimLink
 
 
-def _run(manifold, link, cycles=2, **kw):
+def _run(manifold, link, cycles=2, settings=None, **kw):
     phases = find_grasp_phases(manifold)
-    return TurnRunner(link, ControllerSettings()).run(
+    return TurnRunner(link, settings or ControllerSettings()).run(
         manifold, name="test", version=1, periodic=manifold.is_periodic,
         phase_pre=phases.pre, phase_contact=phases.contact,
         radius_range=manifold.radius_range, cycles=cycles, **kw,
@@ -65,6 +65,17 @@ def test_physics_gone_stops_the_turn(structured_manifold):
 
 
 def test_no_cap_no_grasp(structured_manifold):
-    link = SimLink(1.0)  # far smaller than anything trained: the hand closes on air
+    # Far smaller than anything trained, and the hand may not close beyond the data:
+    # it closes on air.
+    link = SimLink(1.0)
     with pytest.raises(ControllerError, match="grasp failed"):
-        _run(structured_manifold, link)
+        _run(structured_manifold, link, settings=ControllerSettings(close_beyond_cm=0.0))
+
+
+def test_small_cap_by_extrapolation(structured_manifold):
+    # Closing on along the manifold's radius direction beyond the data grips a 1 cm cap;
+    # the projection then sits at the border and the turn uses the grasp's radius.
+    result = _run(structured_manifold, SimLink(1.0), cycles=1)
+    assert result.estimated_radius_cm == pytest.approx(structured_manifold.radius_range[0])
+    assert result.turn_radius_cm < result.estimated_radius_cm
+    assert result.grasp_contacts["th"]
