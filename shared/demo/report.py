@@ -263,7 +263,11 @@ def comparison(results: dict) -> list[Block]:
         "**Grasp and radius.** The paper grasps with its Experience-based Grasping algorithm "
         "and projects the grasp posture into the manifold; we close the hand along the "
         "manifold itself until thumb and a finger touch, then project the physics-corrected "
-        "posture (same idea, simpler grasp). The paper shows two radii; we run nine.",
+        "posture (same idea, simpler grasp). The paper shows two radii; we run nine. The "
+        "paper's radius coordinate is the radius in cm with a unit kernel bandwidth, which "
+        "blends neighbouring radii: its postures at 1.5 cm are those of a ~2.1 cm cap and at "
+        "3.5 cm of a ~2.9 cm cap, so its estimates saturate at the ends of the range "
+        "(docs/controller.md); the structured manifold spaces the radii 1.5 bandwidths apart.",
     ]
     blocks.append(("h3", "What we changed and where we differ"))
     blocks.append(("ul", items))
@@ -313,7 +317,10 @@ def _order_note(paper_m: dict, struct_m: dict) -> str:
             f"structured method's chronological-order hint keeps {s:.0%}."
         )
     return (
-        f"{frac:.0%} of the sequences keep a strictly increasing latent time ({s:.0%} structured)."
+        f"{frac:.0%} of the sequences keep a strictly increasing latent time ({s:.0%} "
+        "structured): the paper method's UKR trainings keep every latent between its sequence "
+        "neighbours inside the fixed interval (docs/trainer.md); trained without that, the "
+        "near-identical postures of our demonstrations' hold phase end up in arbitrary order."
     )
 
 

@@ -27,14 +27,15 @@ def test_row_verdicts():
     assert not (failed.radius_ok or failed.forward or failed.degrees_ok)
 
 
-def test_sweep_on_the_small_manifold(structured_manifold, small_dataset):
+def test_meets_the_goals_at_intermediate_radii(structured_manifold, small_dataset):
+    """Issue 8's goals on the small manifold, at radii it has no data for (regression guard)."""
     demo = S.demonstrated_degrees(small_dataset)
     assert set(demo) == {1.5, 2.0, 2.5, 3.0, 3.5} and all(d > 3.0 for d in demo.values())
-    rows = S.sweep(structured_manifold, [2.5], 1, demo, ControllerSettings())
-    (row,) = rows
-    assert row.error is None and len(row.degrees) == 1
-    assert abs(row.estimated_cm - 2.5) < 0.3 and row.forward
-    assert "radius within 0.2 cm" in S.table("structured", rows)
+    rows = S.sweep(structured_manifold, [1.75, 2.75, 3.25], 2, demo, ControllerSettings())
+    for row in rows:
+        assert row.error is None and len(row.degrees) == 2
+        assert row.radius_ok and row.forward and row.degrees_ok, row
+    assert "radius within 0.2 cm: 3/3" in S.table("structured", rows)
 
 
 def test_cli(small_dataset, tmp_path, capsys):
