@@ -57,6 +57,7 @@ class ZenohHandLink:
         self._alive_physics: set[str] = set()
         self._gone_since: float | None = time.monotonic()
         self._lock = threading.Lock()
+        self.skipped = 0  # states passed over because newer ones were waiting
         self._pub = hot_publisher(session, keys.hand_target(settings.hand))
         self._sub = session.declare_subscriber(keys.hand_state(settings.hand), self._on_state)
         self._alive_sub = session.liveliness().declare_subscriber(
@@ -88,10 +89,18 @@ class ZenohHandLink:
                 return
 
     def next_state(self, timeout_s: float) -> HandState | None:
+        """The newest state: the control acts on the present, so a backlog (the controller
+        fell behind physics running faster than real time) is skipped, and counted."""
         try:
             raw = self._states.get(timeout=timeout_s)
         except queue.Empty:
             return None
+        while True:
+            try:
+                raw = self._states.get_nowait()
+            except queue.Empty:
+                break
+            self.skipped += 1
         try:
             return HandState.decode(raw)
         except MessageError as exc:
@@ -191,7 +200,8 @@ class Controller:
         runner = TurnRunner(self.link, self.settings)
         log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
                  request.cycles, request.speed)  # fmt: skip
-        return runner.run(
+        self.link.skipped = 0
+        result = runner.run(
             entry.manifold,
             name=entry.name,
             version=entry.version,
@@ -203,6 +213,11 @@ class Controller:
             speed=request.speed,
             telemetry_path=telemetry,
         )
+        result.states_skipped = self.link.skipped
+        if result.states_skipped:
+            log.info("skipped %d stale states (the controller fell behind physics)",
+                     result.states_skipped)  # fmt: skip
+        return result
 
 
 def main() -> int:

@@ -9,6 +9,8 @@ Used by the controller's tests and by ``python -m services.controller.sweep``.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from services.physics.sim import HandSim
@@ -16,18 +18,33 @@ from shared import scene as sc
 
 
 class LocalHandLink:
-    def __init__(self, cap_radius_cm: float, steps_per_state: int = 2, seed: int = 0) -> None:
+    """``delay_states``: a command takes effect that many state periods after it is sent
+    (what transport latency does to real-time physics running faster than real time:
+    1 ms of wall time at 4x is 2 states of 2 ms)."""
+
+    def __init__(
+        self, cap_radius_cm: float, steps_per_state: int = 2, seed: int = 0, delay_states: int = 0
+    ) -> None:
         self.sim = HandSim(sc.SceneParams(cap_radius_cm=cap_radius_cm, seed=seed))
         self.steps_per_state = steps_per_state
         self.sent = 0
+        self.delay_states = delay_states
+        self._pending: deque[tuple[int, np.ndarray]] = deque()
+        self._states = 0
 
     def next_state(self, timeout_s: float):
+        while self._pending and self._pending[0][0] <= self._states:
+            self.sim.set_target(self._pending.popleft()[1])
         self.sim.step(self.steps_per_state)
+        self._states += 1
         return self.sim.state()
 
     def send(self, q: np.ndarray) -> None:
         self.sent += 1
-        self.sim.set_target(q)
+        if self.delay_states <= 0:
+            self.sim.set_target(q)
+        else:
+            self._pending.append((self._states + self.delay_states, np.array(q, dtype=float)))
 
     def physics_alive(self) -> bool:
         return True

@@ -188,14 +188,14 @@ def analyse_cycles(samples: list[Sample]) -> list[CycleResult]:
     k = first_full
     while True:
         rows = np.flatnonzero((phase >= k) & (phase < k + 1))
-        if len(rows) < 2 or phase[rows[-1]] < k + 1 - 2 * _median_step(phase):
-            break  # an incomplete last cycle is not a cycle
+        if len(rows) < 2 or rows[-1] + 1 >= len(phase):
+            break  # no sample at or past its end: an incomplete last cycle is not a cycle
         local = (phase[rows] - k) * 100.0
         windows = []
         for mask in (opp[rows], anyc[rows]):
             run = _longest_run(mask)
             windows.append(None if run is None else (float(local[run[0]]), float(local[run[1]])))
-        end = rows[-1] + 1 if rows[-1] + 1 < len(cap) else rows[-1]
+        end = rows[-1] + 1  # the first sample of the next cycle (or the one ending the turn)
         results.append(
             CycleResult(
                 index=k - first_full + 1,
@@ -208,10 +208,6 @@ def analyse_cycles(samples: list[Sample]) -> list[CycleResult]:
         )
         k += 1
     return results
-
-
-def _median_step(phase: np.ndarray) -> float:
-    return float(np.median(np.diff(phase))) if len(phase) > 1 else 0.0
 
 
 @dataclass(frozen=True)

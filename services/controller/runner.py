@@ -80,6 +80,7 @@ class TurnResult:
     sim_time_s: float
     wall_time_s: float
     telemetry: str | None = None
+    states_skipped: int = 0  # stale states the link passed over (it fell behind)
     success: bool = field(init=False)
 
     def __post_init__(self) -> None:

@@ -76,14 +76,16 @@ def needed_degrees(radius: float, demonstrated: dict[float, float]) -> float:
     return DEGREES_FRACTION * max(nearest)
 
 
-def sweep(manifold, radii, cycles: int, demonstrated, settings, seed: int = 0, log=None):
+def sweep(
+    manifold, radii, cycles: int, demonstrated, settings, seed: int = 0, log=None, delay: int = 0
+):
     phases = find_grasp_phases(manifold)
     rows = []
     for r in radii:
         t0 = time.perf_counter()
         need = needed_degrees(r, demonstrated)
         try:
-            res = TurnRunner(LocalHandLink(r, seed=seed), settings).run(
+            res = TurnRunner(LocalHandLink(r, seed=seed, delay_states=delay), settings).run(
                 manifold, name=manifold.method, version=None, periodic=manifold.is_periodic,
                 phase_pre=phases.pre, phase_contact=phases.contact,
                 radius_range=manifold.radius_range, cycles=cycles,
@@ -140,10 +142,16 @@ def main(argv: list[str] | None = None) -> int:
         "--paper-radius-scale", type=float, default=1.0, metavar="S",
         help="latent units per cm of the paper construction's radius (1 = the paper: cm)",
     )  # fmt: skip
+    p.add_argument(
+        "--delay", type=int, default=0, metavar="STATES",
+        help="commands take effect this many states (2 ms each) late, like transport latency",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = p.parse_args(argv)
     if args.cycles < 1:
         p.error("--cycles must be >= 1")
+    if not 0 <= args.delay <= 500:
+        p.error("--delay must be within 0..500 states")
     if not args.paper_radius_scale > 0:
         p.error("--paper-radius-scale must be > 0")
     try:
@@ -166,7 +174,16 @@ def main(argv: list[str] | None = None) -> int:
             )
             manifold = build(dataset, method, config).manifold
         try:
-            rows = sweep(manifold, args.radii, args.cycles, demonstrated, settings, args.seed, log)
+            rows = sweep(
+                manifold,
+                args.radii,
+                args.cycles,
+                demonstrated,
+                settings,
+                args.seed,
+                log,
+                args.delay,
+            )
         except ValueError as exc:  # e.g. a radius the scene cannot build
             print(f"error: {exc}", file=sys.stderr)
             return 2

@@ -74,4 +74,7 @@ class TurnReply(Message):
     sim_time_s: FiniteFloat
     wall_time_s: FiniteFloat
     telemetry: str | None
+    states_skipped: int = Field(
+        default=0, description="stale states skipped to act on the newest (the controller lagged)"
+    )
     success: bool

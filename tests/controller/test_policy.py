@@ -78,6 +78,14 @@ def test_analyse_cycles_windows_and_degrees():
     assert analyse_cycles([]) == []
 
 
+def test_skipped_states_before_a_cycle_end_do_not_drop_the_cycle():
+    # the Zenoh link skips a backlog of stale states when the controller lags
+    gappy = [s for s in _samples() if not (1.9 < s.phase < 2.0 or 3.93 < s.phase < 4.0)]
+    results = analyse_cycles(gappy)
+    assert [c.index for c in results] == [1, 2, 3]
+    assert all(c.degrees == pytest.approx(15.0, rel=0.05) for c in results)
+
+
 def test_incomplete_last_cycle_is_not_reported():
     samples = _samples(cycles=2)
     cut = [s for s in samples if s.phase < 2.6]

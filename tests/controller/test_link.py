@@ -1,0 +1,56 @@
+"""The controller's Zenoh link: states in order, a backlog skipped to the newest."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pytest
+
+from services.controller.__main__ import ZenohHandLink
+from services.controller.local import LocalHandLink
+from services.controller.settings import ControllerSettings
+from shared import keys
+from shared.bus import DropCounter
+
+
+def _states(n: int):
+    link = LocalHandLink(2.5)
+    return [link.next_state(0) for _ in range(n)]
+
+
+def test_a_backlog_is_skipped_to_the_newest_state(bus_session):
+    settings = ControllerSettings()
+    link = ZenohHandLink(bus_session, settings, DropCounter(logging.getLogger("test")))
+    pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
+    time.sleep(0.3)  # let the subscription reach the router
+    states = _states(6)
+    for s in states:
+        pub.put(s.encode())
+    deadline = time.monotonic() + 5.0
+    while link._states.qsize() < len(states) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    newest = link.next_state(timeout_s=1.0)
+    assert newest is not None and newest.t == pytest.approx(states[-1].t)
+    assert link.skipped == len(states) - 1
+    assert link.next_state(timeout_s=0.05) is None  # nothing left
+    # one at a time: nothing skipped
+    link.skipped = 0
+    pub.put(states[0].encode())
+    assert link.next_state(timeout_s=2.0).t == pytest.approx(states[0].t)
+    assert link.skipped == 0
+    pub.undeclare()
+
+
+def test_local_link_delays_commands():
+    link = LocalHandLink(2.5, delay_states=3)
+    link.next_state(0)
+    start = link.sim.target.copy()
+    q = start + 0.05
+    link.send(q)
+    for _ in range(3):  # three state periods still run on the old target
+        link.next_state(0)
+        np.testing.assert_array_equal(link.sim.target, start)
+    link.next_state(0)
+    assert not np.array_equal(link.sim.target, start)
