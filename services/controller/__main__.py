@@ -148,9 +148,19 @@ class Controller:
         store = load(StoreClientSettings)
         self.cache = ManifoldCache(lambda: StoreClient(store))
         self._busy = threading.Lock()
+        self.stopping = threading.Event()
         self._announcements = session.declare_subscriber(
             keys.STORE_MANIFOLDS_ALL, self._on_announcement
         )
+
+    def shutdown(self, timeout_s: float = 3.0) -> bool:
+        """Abort a running turn (its query gets an error reply) while the session is open."""
+        self.stopping.set()
+        if self._busy.acquire(timeout=timeout_s):
+            self._busy.release()
+            return True
+        log.warning("a turn did not end within %.1f s of the shutdown", timeout_s)
+        return False
 
     def _on_announcement(self, sample: zenoh.Sample) -> None:
         try:
@@ -167,6 +177,10 @@ class Controller:
             request = TurnRequest.parse(payload)
         except RequestError as exc:
             reply_error(query, str(exc), exc.field)
+            query.drop()
+            return
+        if self.stopping.is_set():
+            reply_error(query, "the controller is shutting down")
             query.drop()
             return
         if not self._busy.acquire(blocking=False):
@@ -197,7 +211,7 @@ class Controller:
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
-        runner = TurnRunner(self.link, self.settings)
+        runner = TurnRunner(self.link, self.settings, stop=self.stopping)
         log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
                  request.cycles, request.speed)  # fmt: skip
         self.link.skipped = 0
@@ -240,6 +254,7 @@ def main() -> int:
                 stop.wait(0.01)
                 continue
             controller.handle(query)
+        controller.shutdown()  # before the session closes under the worker
         token.undeclare()
     return 0
 

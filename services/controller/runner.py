@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -125,9 +126,14 @@ class _Telemetry:
 
 
 class TurnRunner:
-    def __init__(self, link: HandLink, settings: ControllerSettings) -> None:
+    """``stop``: when set, the run ends at the next state with a ControllerError (shutdown)."""
+
+    def __init__(
+        self, link: HandLink, settings: ControllerSettings, stop: threading.Event | None = None
+    ) -> None:
         self.link = link
         self.settings = settings
+        self.stop = stop
         self.telemetry = _Telemetry()
         self.command_times: list[float] = []
         self._clock = CommandClock(settings.rate_hz)
@@ -138,6 +144,8 @@ class TurnRunner:
     def _state(self) -> HandState:
         deadline = time.monotonic() + self.settings.state_timeout_s
         while True:
+            if self.stop is not None and self.stop.is_set():
+                raise ControllerError("the controller is shutting down: turn aborted")
             if not self.link.physics_alive():
                 raise PhysicsGone("physics disappeared (liveliness lost): stopped streaming")
             state = self.link.next_state(timeout_s=min(0.1, self.settings.physics_timeout_s / 4))

@@ -35,7 +35,10 @@ log = logging.getLogger("mm.datasource")
 
 
 def handle_record(
-    session: zenoh.Session, settings: DatasourceSettings, payload: bytes | None
+    session: zenoh.Session,
+    settings: DatasourceSettings,
+    payload: bytes | None,
+    stop: threading.Event | None = None,
 ) -> bytes:
     req = RecordRequest.parse(payload)
     t0 = time.perf_counter()
@@ -43,6 +46,8 @@ def handle_record(
     physics.check()
 
     def publish(r: rec.Recorded) -> None:
+        if stop is not None and stop.is_set():
+            raise ShuttingDown("the datasource is shutting down: recording abandoned")
         s = r.sequence
         msg = DemoSequence(
             sequence_id=s.sequence_id,
@@ -100,21 +105,35 @@ def handle_record(
     return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
 
 
+class ShuttingDown(Exception):
+    """Raised between sequences once the service stops, so the query gets an error reply."""
+
+
 def _serve(
-    session: zenoh.Session, queryable: zenoh.Queryable, settings: DatasourceSettings
+    session: zenoh.Session,
+    queryable: zenoh.Queryable,
+    settings: DatasourceSettings,
+    stop: threading.Event,
 ) -> None:
-    while True:
+    while not stop.is_set():
         try:
-            query = queryable.recv()
+            query = queryable.try_recv()
         except zenoh.ZError:
             return
+        if query is None:
+            time.sleep(0.01)
+            continue
         with query:
             payload = query.payload.to_bytes() if query.payload is not None else None
             try:
-                reply = handle_record(session, settings, payload)
+                reply = handle_record(session, settings, payload, stop)
             except RequestError as exc:
                 log.warning("record request refused: %s", exc)
                 bus.reply_error(query, str(exc), exc.field)
+                continue
+            except ShuttingDown as exc:
+                log.warning("%s", exc)
+                bus.reply_error(query, str(exc))
                 continue
             except (bus.BusError, rec.RecordError) as exc:
                 log.error("recording failed: %s", exc)
@@ -139,7 +158,7 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 keys.DATASOURCE_RECORD, zenoh.handlers.FifoChannel(16)
             )
             worker = threading.Thread(
-                target=_serve, args=(session, queryable, settings), daemon=True
+                target=_serve, args=(session, queryable, settings, stop), daemon=True
             )
             worker.start()
             token = bus.declare_alive(session, "datasource", bus_settings.instance)
@@ -149,7 +168,9 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 stop.wait()
             finally:
                 token.undeclare()
-        worker.join(timeout=2)
+                # a recording ends at its next sequence (~2 s) and replies while the
+                # session is still open
+                worker.join(timeout=10)
     log.info("datasource stopped")
     return 0
 

@@ -108,6 +108,25 @@ class Worker(threading.Thread):
         self.demos = demos
         self.jobs: queue.Queue[tuple[Any, TrainRequest] | None] = queue.Queue()
         self.counter = itertools.count(1)
+        self.stopping = threading.Event()
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        """Abandon the running job at its next progress step and refuse the queued ones,
+        each with an error reply, while the session is still open."""
+        self.stopping.set()
+        while True:
+            try:
+                item = self.jobs.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                query, _ = item
+                reply_error(query, "the trainer is shutting down: job not started")
+                query.drop()
+        self.jobs.put(None)
+        self.join(timeout=timeout_s)
+        if self.is_alive():
+            log.warning("the running job did not stop within %.0f s of the shutdown", timeout_s)
 
     def run(self) -> None:
         while True:
@@ -132,7 +151,13 @@ class Worker(threading.Thread):
             except Exception as exc:  # noqa: BLE001 - progress must not kill a job
                 log.warning("cannot publish progress: %s", exc)
 
-        progress = Throttle(publish, self.settings.progress_hz)
+        throttled = Throttle(publish, self.settings.progress_hz)
+
+        def progress(stage: str, fraction: float, message: str) -> None:
+            if self.stopping.is_set():
+                raise _Shutdown
+            throttled(stage, fraction, message)
+
         try:
             if request.dataset is not None:
                 progress("load", 0.0, f"loading {request.dataset}")
@@ -162,6 +187,11 @@ class Worker(threading.Thread):
                 blas_threads=self.settings.blas_threads,
                 min_per_radius=self.settings.min_sequences_per_radius,
             )
+        except _Shutdown:
+            log.warning("job %s abandoned: shutting down", job)
+            publish("failed", 1.0, "the trainer is shutting down")
+            reply_error(query, "the trainer is shutting down: job abandoned")
+            return
         except _RequestError as exc:
             publish("failed", 1.0, str(exc))
             reply_error(query, str(exc), exc.field)
@@ -177,6 +207,10 @@ class Worker(threading.Thread):
             "job %s done: %s v%s (%s)",
             job, result.reply.name, result.reply.version, request.method,
         )  # fmt: skip
+
+
+class _Shutdown(BaseException):
+    """Raised from the progress callback once the service stops (passes `except Exception`)."""
 
 
 class _RequestError(ValueError):
@@ -225,8 +259,7 @@ def main() -> int:
             if not busy:
                 stop.wait(0.01)
         token.undeclare()
-        worker.jobs.put(None)
-        worker.join(timeout=2.0)
+        worker.shutdown()
         queryable.undeclare()
         sub.undeclare()
     log.info("trainer stopped (%d bad messages dropped)", drops.total)

@@ -118,6 +118,31 @@ def test_second_concurrent_turn_is_refused(system):
     assert len(outcomes) == 1 and isinstance(outcomes[0], TurnReply), outcomes
 
 
+def test_sigterm_during_a_turn_replies_an_error_and_exits_cleanly(system):
+    errors: list[BusError] = []
+
+    def turn(session):
+        try:
+            _turn(session, 2.5, method="structured", cycles=20)
+        except BusError as exc:
+            errors.append(exc)
+
+    with _session(system) as session:
+        worker = threading.Thread(target=turn, args=(session,))
+        worker.start()
+        time.sleep(3.0)  # grasping or turning by now
+        code = system["controller"].stop(signal.SIGTERM, timeout=8.0)
+        worker.join(timeout=10)
+    assert code == 0, system["controller"].output
+    assert errors and "shutting down" in str(errors[0])
+    assert "FATAL" not in system["controller"].output
+    # a fresh controller for the tests after this one, its cache warmed while the store is up
+    system["controller"] = python_module("services.controller", env=system["env"]).start()
+    system["controller"].wait_for_line("ready", timeout=60)
+    with _session(system) as session:
+        assert _turn(session, 2.5, method="structured", cycles=1).version == 1
+
+
 def test_store_down_uses_the_cached_manifold(system):
     system["store"].stop()
     with _session(system) as session:

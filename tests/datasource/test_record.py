@@ -149,3 +149,34 @@ def test_service_publishes_the_sequences_it_records(
         ds = Dataset.load(tmp_path / "svc.npz")
         np.testing.assert_allclose(ds.sequences[0].postures, seqs[0].postures)
         assert service.stop() == 0, service.output[-2000:]
+
+
+def test_sigterm_abandons_a_recording_with_an_error_reply(
+    physics: Proc, router_endpoint: str
+) -> None:
+    import signal
+    import threading
+
+    env = _env(router_endpoint)
+    with (
+        python_module("services.datasource", env=env) as service,
+        bus.open_session(BusSettings(connect=[router_endpoint])) as session,
+    ):
+        service.wait_for_line("datasource ready", timeout=60)
+        errors: list[Exception] = []
+        req = json.dumps({"radii_cm": [2.5], "sequences": 10, "seed": 4}).encode()
+
+        def record() -> None:
+            try:
+                bus.query(session, keys.DATASOURCE_RECORD, req, timeout_s=120)
+            except bus.BusError as exc:
+                errors.append(exc)
+
+        worker = threading.Thread(target=record)
+        worker.start()
+        service.wait_for_line("sequence 0 (r=2.50 cm)", timeout=60)  # recording
+        code = service.stop(signal.SIGTERM, timeout=15)
+        worker.join(timeout=30)
+    assert code == 0, service.output[-2000:]
+    assert errors and "shutting down" in str(errors[0])
+    assert "FATAL" not in service.output

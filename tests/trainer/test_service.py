@@ -175,3 +175,33 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
         trainer.stop(signal.SIGTERM)
     assert trainer.proc.returncode == 0
     assert "2 bad messages dropped" in trainer.output
+
+
+def test_sigterm_abandons_the_running_job_with_an_error_reply(router, bus_session, tmp_path):
+    from shared.bus import wait_alive
+    from shared.synthetic import make_dataset
+
+    path = make_dataset(seed=0).save(tmp_path / "default-like.npz")  # a job of several seconds
+    env = _env(MM_TRAINER_UPLOAD="false", MM_BUS_INSTANCE="t3")
+    with python_module("services.trainer", env=env) as trainer:
+        trainer.wait_for_line("trainer ready", timeout=60)
+        assert wait_alive(bus_session, "trainer", "t3", timeout_s=10)
+        constructing = threading.Event()
+
+        def on_progress(sample) -> None:
+            if TrainProgress.decode(sample.payload.to_bytes()).stage == "construct":
+                constructing.set()
+
+        sub = bus_session.declare_subscriber(keys.TRAINER_PROGRESS, on_progress)
+        result: list = []
+        request = json.dumps({"name": "long", "method": "paper", "dataset": str(path)}).encode()
+        worker = threading.Thread(target=lambda: result.append(_get(bus_session, request)))
+        worker.start()
+        assert constructing.wait(30), "the job never started constructing"
+        trainer.stop(signal.SIGTERM)
+        worker.join(timeout=30)
+        sub.undeclare()
+    assert trainer.proc.returncode == 0
+    ((reply, err),) = result
+    assert reply is None and "shutting down" in err.error
+    assert "abandoned" in trainer.output
