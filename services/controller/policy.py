@@ -78,7 +78,12 @@ class GraspPlan:
         self.q_pre = self.posture(self.phase_pre, self.r_open)
 
     def posture(self, phase: float, radius: float) -> np.ndarray:
-        """f(phase, radius), extrapolated linearly beyond the trained radii."""
+        """f(phase, radius) (24,), extrapolated linearly beyond the trained radii."""
+        return self.postures(np.array([phase]), radius)[0]
+
+    def postures(self, phases: np.ndarray, radius: float) -> np.ndarray:
+        """f(phases, radius) (n, 24), extrapolated linearly beyond the trained radii."""
+        p = np.asarray(phases, dtype=np.float64) % 1.0
         # Beyond the data the manifold saturates; keep opening / closing along its radius
         # direction at the nearest trained radius (linear extrapolation).
         edge = None
@@ -86,10 +91,11 @@ class GraspPlan:
             edge, inner = self.r_data_min, self.r_data_min + self.extrapolation_cm
         elif self.r_data_max is not None and radius > self.r_data_max:
             edge, inner = self.r_data_max, self.r_data_max - self.extrapolation_cm
-        if edge is not None:
-            q0, q1 = self.manifold.evaluate(np.full(2, phase % 1.0), np.array([edge, inner]))
-            return q0 + (radius - edge) / (edge - inner) * (q0 - q1)
-        return self.manifold.evaluate(np.array([phase % 1.0]), np.array([radius]))[0]
+        if edge is None:
+            return self.manifold.evaluate(p, np.full(len(p), radius))
+        both = self.manifold.evaluate(np.concatenate([p, p]), np.repeat([edge, inner], len(p)))
+        q0, q1 = both[: len(p)], both[len(p) :]
+        return q0 + (radius - edge) / (edge - inner) * (q0 - q1)
 
     @property
     def duration_s(self) -> float:
@@ -136,6 +142,30 @@ class TurnPlan:
     def end_time(self, cycles: int) -> float:
         """Turn time at which ``cycles`` full cycles (0 % to 100 %) after the grasp are done."""
         return self.time_of_phase(math.floor(self.phase0) + 1 + cycles)
+
+
+class CycleTable:
+    """One cycle of postures at the turn's fixed radius, sampled densely.
+
+    The turn needs f(t, r) at one radius for every state (1000 per second of wall
+    time when physics runs at 4x); a kernel sum over every training sample costs
+    ~0.1 ms, a lookup with linear interpolation in 2048 steps per cycle a few
+    microseconds, and the difference is below 0.01 deg (one command step is 1/550
+    of a cycle). Row ``K`` is f(100 %): on a non-periodic manifold the wrap back to 0 %
+    stays the paper's jump.
+    """
+
+    def __init__(self, plan: GraspPlan, radius: float, steps: int = 2048) -> None:
+        self.steps = steps
+        phases = np.arange(steps + 1) / steps
+        phases[-1] = 1.0 - 1e-12  # f(100 %), not f(0 %) after the modulo
+        self.table = plan.postures(phases, radius)
+
+    def __call__(self, phase: float) -> np.ndarray:
+        x = (phase % 1.0) * self.steps
+        i = min(int(x), self.steps - 1)
+        w = x - i
+        return (1.0 - w) * self.table[i] + w * self.table[i + 1]
 
 
 # --- measuring -------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from services.controller.grasp_phases import radius_at_phase
 from services.controller.policy import (
     CommandClock,
     CycleResult,
+    CycleTable,
     GraspPlan,
     ManifoldView,
     PostureTracker,
@@ -251,6 +252,7 @@ class TurnRunner:
         turn = TurnPlan(
             phase0=phase_g, radius_cm=turn_radius, cycle_s=self.settings.cycle_s / speed
         )
+        cycle = CycleTable(plan, turn_radius)
         t_turn = state.t
         t_end = turn.end_time(cycles)
         samples: list[Sample] = []
@@ -258,7 +260,7 @@ class TurnRunner:
             state = self._state()
             t = state.t - t_turn
             phase = turn.phase_at(t)
-            q = plan.posture(phase, turn_radius)
+            q = cycle(phase)
             samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
             self._command(state, q, "turn", phase, radius)
             if t >= t_end:

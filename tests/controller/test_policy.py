@@ -7,6 +7,7 @@ import pytest
 
 from services.controller.policy import (
     CommandClock,
+    CycleTable,
     GraspPlan,
     Sample,
     TurnPlan,
@@ -119,3 +120,27 @@ def test_grasp_plan_approaches_follows_then_closes():
     assert phase == 0.35 and r == pytest.approx(2.25)
     _, _, r = plan.target(5.0)
     assert r == 1.0
+
+
+def test_posture_extrapolates_linearly_beyond_the_trained_radii():
+    class Saturating(_LineManifold):  # like kernel regression: flat outside [1.5, 3.5]
+        def evaluate(self, phase, radius):
+            return super().evaluate(phase, np.clip(radius, 1.5, 3.5))
+
+    plan = GraspPlan(Saturating(), q_start=np.zeros(24), phase_pre=0.2, phase_contact=0.35,
+                     r_open=4.0, r_closed=0.5, r_data_min=1.5, r_data_max=3.5)  # fmt: skip
+    line = _LineManifold()
+    for r in (0.5, 1.0, 2.5, 4.0):  # the line continued, not the saturated value
+        np.testing.assert_allclose(plan.posture(0.3, r), line.evaluate([0.3], [r])[0])
+    np.testing.assert_allclose(plan.postures(np.array([0.1, 1.3]), 4.0),
+                               line.evaluate([0.1, 0.3], [4.0, 4.0]))  # fmt: skip
+
+
+def test_cycle_table_matches_the_manifold():
+    plan = GraspPlan(_LineManifold(), q_start=np.zeros(24), phase_pre=0.2, phase_contact=0.35,
+                     r_open=3.5, r_closed=1.0)  # fmt: skip
+    table = CycleTable(plan, 2.0, steps=64)
+    for phase in (0.0, 0.123, 0.5, 0.999, 1.25, 3.7):
+        np.testing.assert_allclose(table(phase), plan.posture(phase, 2.0), atol=1e-9)
+    # the last row is f(100 %): approaching the border does not blend in f(0 %)
+    np.testing.assert_allclose(table.table[-1], plan.posture(1.0 - 1e-12, 2.0), atol=1e-9)

@@ -36,6 +36,7 @@ def system(router_endpoint, structured_manifold, tmp_path_factory):
         MM_PHYSICS_SPEED="2",
         MM_CONTROLLER_TELEMETRY_DIR=str(data / "telemetry"),
     )
+    system: dict = {}
     store = python_module("services.store", env=env).start()
     physics = python_module("services.physics", env=env).start()
     controller = python_module("services.controller", env=env).start()
@@ -48,9 +49,11 @@ def system(router_endpoint, structured_manifold, tmp_path_factory):
             )  # fmt: skip
         physics.wait_for_line("physics ready", timeout=60)
         controller.wait_for_line("ready", timeout=60)
-        yield {"env": env, "store": store, "physics": physics, "controller": controller}
+        system = {"env": env, "store": store, "physics": physics, "controller": controller}
+        yield system
     finally:
-        for proc in (controller, physics, store):
+        # a test may have replaced the controller: stop whichever runs now, and the first
+        for proc in (system.get("controller", controller), controller, physics, store):
             proc.stop()
 
 
