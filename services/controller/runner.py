@@ -262,7 +262,7 @@ class TurnRunner:
             phase = turn.phase_at(t)
             q = cycle(phase)
             samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
-            self._command(state, q, "turn", phase, radius)
+            self._command(state, q, "turn", phase, turn_radius)
             if t >= t_end:
                 break
         results = analyse_cycles(samples)

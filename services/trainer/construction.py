@@ -17,6 +17,11 @@ and return a :class:`shared.manifold.Manifold`.
 4. the per-radius 1-D manifolds are stacked into one 2-D manifold by adding
    the radius [cm] as second latent coordinate, without further training.
 
+Every (re)training minimises the paper's UKR error while each latent stays between
+its sequence neighbours and inside the fixed interval (``services/trainer/ordered.py``;
+``PaperConfig(keep_order=False)`` is unconstrained training, which shuffles the
+near-still contact postures of recorded cycles).
+
 ``method="structured"`` (what the paper's conclusion asks for, after the
 structured-UKR follow-up work): one 2-D UKR learned from all sequences at once,
 with a periodic time dimension (period 1: no jump from 100 % back to 0 %), the
