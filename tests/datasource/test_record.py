@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -121,15 +122,21 @@ def test_glove_replay_records_physics_corrected_postures(
     assert ds.sequences[0].source == "glove"
 
 
+@contextmanager
+def _datasource(endpoint: str) -> Iterator[tuple[Proc, zenoh.Session]]:
+    """The datasource service and a client session, both on the test router."""
+    with (
+        python_module("services.datasource", env=_env(endpoint)) as service,
+        bus.open_session(BusSettings(connect=[endpoint])) as session,
+    ):
+        service.wait_for_line("datasource ready", timeout=60)
+        yield service, session
+
+
 def test_service_publishes_the_sequences_it_records(
     physics: Proc, router_endpoint: str, tmp_path: Path
 ) -> None:
-    env = _env(router_endpoint)
-    with (
-        python_module("services.datasource", env=env) as service,
-        bus.open_session(BusSettings(connect=[router_endpoint])) as session,
-    ):
-        service.wait_for_line("datasource ready", timeout=60)
+    with _datasource(router_endpoint) as (service, session):
         sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(256))
         with pytest.raises(bus.BusError, match="radii_cm"):
             bus.query(session, keys.DATASOURCE_RECORD, json.dumps({"radii_cm": [9.0]}).encode())
@@ -157,12 +164,7 @@ def test_sigterm_abandons_a_recording_with_an_error_reply(
     import signal
     import threading
 
-    env = _env(router_endpoint)
-    with (
-        python_module("services.datasource", env=env) as service,
-        bus.open_session(BusSettings(connect=[router_endpoint])) as session,
-    ):
-        service.wait_for_line("datasource ready", timeout=60)
+    with _datasource(router_endpoint) as (service, session):
         errors: list[Exception] = []
         req = json.dumps({"radii_cm": [2.5], "sequences": 10, "seed": 4}).encode()
 
