@@ -2,8 +2,8 @@
 
 ``make bench`` (or ``python -m bench.run_all trainer``). The dataset is
 ``MM_BENCH_DATASET`` if set, else ``data/demos.npz`` (``manifolds record``'s
-default output) if it exists, else the synthetic default-like dataset
-(``shared.synthetic``: 5 radii x 5 sequences of 30-45 postures, seed 0).
+default output), recorded first (in this process, ~40 s, the same bytes as
+``manifolds record --out data/demos.npz``) if it does not exist yet.
 Per method: the construction time (best of 3), the leave-one-radius-out
 retraining time, and the headline metrics, with one BLAS thread (as the
 trainer runs) and with the library's default pool for comparison.
@@ -20,13 +20,21 @@ REPEATS = 3
 
 
 def _dataset():
+    from services.datasource.local import LocalPhysics
+    from services.datasource.recorder import record_dataset
     from shared.dataset import Dataset
-    from shared.synthetic import make_dataset
+    from shared.messages.demos import RecordRequest
 
-    path = os.environ.get("MM_BENCH_DATASET") or (REPO / "data" / "demos.npz")
-    if Path(path).exists():
+    path = Path(os.environ.get("MM_BENCH_DATASET") or (REPO / "data" / "demos.npz"))
+    if path.exists():
         return Dataset.load(path), str(path)
-    return make_dataset(seed=0), "synthetic default-like (shared.synthetic, seed 0)"
+    print(f"recording the default dataset into {path} (once, ~40 s) ...", flush=True)
+    t0 = time.perf_counter()
+    default = RecordRequest()  # the defaults of `manifolds record` and the datasource
+    dataset, _ = record_dataset(LocalPhysics(), default.radii_cm, default.sequences, default.seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    dataset.save(path)
+    return dataset, f"{path} (recorded now in {time.perf_counter() - t0:.0f} s)"
 
 
 def main() -> None:
