@@ -211,6 +211,10 @@ class ClockMeter:
             self.achieved_rate = self.published / dt
         self.window_wall, self.window_sim, self.published = now, sim_t, 0
 
+    def rebase(self, sim_before: float, sim_after: float) -> None:
+        """The simulation clock jumped (a reset): keep the window's elapsed sim time."""
+        self.window_sim += sim_after - sim_before
+
 
 class PhysicsCore:
     """What the physics service does, independent of the transport.
@@ -384,7 +388,10 @@ class PhysicsCore:
             raise RequestError(str(exc), exc.field) from None
         q0 = None if req.q is None else np.asarray(req.q)
         with self.lock:
+            before = self.sim.time
             self.sim.reset(params, q0)
+            # a reset restarts sim time at 0: without this the next clock report was negative
+            self.meter.rebase(before, self.sim.time)
             self._holding = False
             with self._pending_lock:
                 self._pending = None

@@ -150,3 +150,22 @@ def test_watchdog_holds_the_posture() -> None:
     core.tick()
     assert events[-1].event == "resumed"
     np.testing.assert_allclose(core.sim.target, q)
+
+
+def test_clock_meter_measures_across_a_reset() -> None:
+    from services.physics.sim import ClockMeter
+
+    meter = ClockMeter(window_wall=100.0, window_sim=5.0)
+    meter.rebase(sim_before=7.0, sim_after=0.0)  # 2 s simulated, then a reset to 0
+    meter.roll(now=101.5, sim_t=1.0)  # and 1 s more, in 1.5 s of wall time
+    assert meter.achieved_speed == pytest.approx(2.0)
+
+
+def test_reset_keeps_the_reported_speed_positive() -> None:
+    core, _, _ = _core()
+    core.meter.window_sim = core.sim.time
+    for _ in range(50):
+        core.tick()
+    core.handle_reset(b'{"cap_radius_cm": 2.0}')
+    core.meter.roll(core.meter.window_wall + 1.0, core.sim.time)
+    assert core.meter.achieved_speed > 0
