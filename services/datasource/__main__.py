@@ -49,15 +49,7 @@ def handle_record(
         if stop is not None and stop.is_set():
             raise ShuttingDown("the datasource is shutting down: recording abandoned")
         s = r.sequence
-        msg = DemoSequence(
-            sequence_id=s.sequence_id,
-            radius_cm=s.radius_cm,
-            postures=s.postures.tolist(),
-            time_s=s.time_s.tolist(),
-            cap_angle=s.cap_angle.tolist(),
-            seed=s.seed,
-            source=s.source,
-        )
+        msg = DemoSequence.from_sequence(s)
         bus.put_json(session, keys.demo(req.task, s.sequence_id), msg)
         log.info(
             "sequence %d (r=%.2f cm): %d postures, cap +%.1f deg",

@@ -21,7 +21,6 @@ import sys
 import threading
 from typing import Any
 
-import numpy as np
 import zenoh
 from pydantic import ValidationError
 
@@ -60,22 +59,7 @@ def decode_request(payload: bytes) -> TrainRequest:
 
 def decode_demo(payload: bytes) -> DemoSeq:
     """A demonstration message -> :class:`shared.dataset.Sequence` (raises on bad input)."""
-    msg = DemoSequence.decode(payload)
-    n = len(msg.postures)
-    time_s = np.asarray(msg.time_s if msg.time_s is not None else np.arange(n) * 0.05)
-    cap = np.asarray(msg.cap_angle if msg.cap_angle is not None else np.zeros(n))
-    try:
-        return DemoSeq(
-            sequence_id=msg.sequence_id,
-            radius_cm=msg.radius_cm,
-            postures=np.asarray(msg.postures, dtype=np.float64),
-            time_s=time_s,
-            cap_angle=cap,
-            seed=msg.seed,
-            source=msg.source,
-        )
-    except DatasetError as exc:
-        raise MessageError(str(exc)) from None
+    return DemoSequence.decode(payload).to_sequence()
 
 
 class Demos:

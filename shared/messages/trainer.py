@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
+import numpy as np
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Joints, Message
+from shared.messages.core import FiniteFloat, Joints, Message, MessageError
+
+if TYPE_CHECKING:
+    from shared.dataset import Sequence
 
 METHODS = ("paper", "structured")
 Method = Literal["paper", "structured"]
@@ -79,3 +83,34 @@ class DemoSequence(Message):
     ) = None
     seed: int = 0
     source: str = "demo"
+
+    @classmethod
+    def from_sequence(cls, seq: Sequence) -> DemoSequence:
+        """The message for a recorded :class:`shared.dataset.Sequence`."""
+        return cls(
+            sequence_id=seq.sequence_id,
+            radius_cm=seq.radius_cm,
+            postures=seq.postures.tolist(),
+            time_s=seq.time_s.tolist(),
+            cap_angle=seq.cap_angle.tolist(),
+            seed=seq.seed,
+            source=seq.source,
+        )
+
+    def to_sequence(self) -> Sequence:
+        """The :class:`shared.dataset.Sequence` (raises MessageError where it is invalid)."""
+        from shared.dataset import DatasetError, Sequence
+
+        n = len(self.postures)
+        try:
+            return Sequence(
+                sequence_id=self.sequence_id,
+                radius_cm=self.radius_cm,
+                postures=np.asarray(self.postures, dtype=np.float64),
+                time_s=np.asarray(self.time_s if self.time_s is not None else np.arange(n) * 0.05),
+                cap_angle=np.asarray(self.cap_angle if self.cap_angle is not None else np.zeros(n)),
+                seed=self.seed,
+                source=self.source,
+            )
+        except DatasetError as exc:
+            raise MessageError(str(exc)) from None

@@ -145,13 +145,7 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
         _put(bus_session, keys.demo("cap-turning", 900), b"\x00garbage")
         _put(bus_session, keys.demo("cap-turning", 901), json.dumps({"sequence_id": 901}).encode())
         for s in small_dataset.sequences:
-            msg = DemoSequence(
-                sequence_id=s.sequence_id,
-                radius_cm=s.radius_cm,
-                postures=s.postures.tolist(),
-                time_s=s.time_s.tolist(),
-                cap_angle=s.cap_angle.tolist(),
-            )
+            msg = DemoSequence.from_sequence(s)
             _put(bus_session, keys.demo("cap-turning", s.sequence_id), msg.encode())
         _put(bus_session, keys.demos_done("cap-turning"), b'{"sequences": 8}')
         line = trainer.wait_for_line("recording for cap-turning done", timeout=10)

@@ -53,6 +53,16 @@ def test_decode_demo_and_collection(small_dataset):
     assert [d.sequence_id for d in demos.get("t")] == [1, 2] and demos.get("other") == []
 
 
+def test_demo_message_round_trips_a_recorded_sequence(small_dataset):
+    s = small_dataset.sequences[1]
+    back = decode_demo(DemoSequence.from_sequence(s).encode())
+    assert (back.sequence_id, back.radius_cm, back.seed, back.source) == (
+        s.sequence_id, s.radius_cm, s.seed, s.source,
+    )  # fmt: skip
+    for name in ("postures", "time_s", "cap_angle"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(s, name))
+
+
 def test_run_job_uploads_through_the_given_function(small_dataset, tmp_path):
     calls = []
 
