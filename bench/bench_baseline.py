@@ -45,15 +45,15 @@ def _row(name: str, fit_s: float, loro: dict[float, float], radii: list[float]) 
 
 
 def loro_table(ds) -> str:
-    from services.trainer.blas import blas_threads
     from shared.baseline import ContextualProMP, leave_one_radius_out, manifold_leave_one_radius_out
+    from shared.ukr import limit_blas_threads
 
     inner = ds.radii[1:-1]
     lines = [
         "| method | fit [s] | " + " | ".join(f"LORO r={r:g} [deg]" for r in inner) + " | mean |",
         "| --- | --- | " + " | ".join("---" for _ in inner) + " | --- |",
     ]
-    with blas_threads(1):
+    with limit_blas_threads(1):
         for nw, nc in PROMP_VARIANTS:
             times = []
             for _ in range(REPEATS):
@@ -72,10 +72,10 @@ def loro_table(ds) -> str:
 
 # --- turning through the physics --------------------------------------------------------------
 def turning_table(ds, cycles: int = 3) -> str:
-    from services.trainer.blas import blas_threads
     from shared import bus
     from shared.baseline import turning_comparison
     from shared.settings import BusSettings
+    from shared.ukr import limit_blas_threads
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
@@ -86,7 +86,7 @@ def turning_table(ds, cycles: int = 3) -> str:
         service("shared.commands.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
         service("services.physics", env, "physics ready"),
-        blas_threads(1),
+        limit_blas_threads(1),
     ):
         rows = turning_comparison(session, ds, cycles=cycles, hand=hand)
     lines = [

@@ -38,9 +38,9 @@ def _dataset():
 
 
 def main() -> None:
-    from services.trainer.blas import blas_threads
     from services.trainer.construction import build
     from services.trainer.evaluation import evaluate
+    from shared.ukr import limit_blas_threads
 
     ds, source = _dataset()
     n = sum(len(s) for s in ds.sequences)
@@ -52,7 +52,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for threads in (1, None):
         for method in ("paper", "structured"):
-            with blas_threads(threads):
+            with limit_blas_threads(threads):
                 times = []
                 for _ in range(REPEATS if threads == 1 else 1):
                     t0 = time.perf_counter()

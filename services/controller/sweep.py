@@ -29,9 +29,9 @@ from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
 from services.controller.runner import ControllerError, TurnRunner
 from services.controller.settings import ControllerSettings
-from services.trainer.blas import blas_threads
 from services.trainer.construction import METHODS, PaperConfig, build
 from shared.dataset import Dataset
+from shared.ukr import limit_blas_threads
 
 RADII = (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
 RADIUS_TOLERANCE_CM = 0.2
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {}
     for method in args.methods:
         log(f"{method}: building the manifold from {len(dataset.sequences)} sequences")
-        with blas_threads(1):
+        with limit_blas_threads(1):
             config = (
                 PaperConfig(radius_scale=args.paper_radius_scale) if method == "paper" else None
             )

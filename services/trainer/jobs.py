@@ -28,6 +28,7 @@ from shared.dataset import Dataset
 from shared.dataset import Sequence as DemoSequence
 from shared.manifold import Manifold
 from shared.messages.trainer import TrainReply
+from shared.ukr import limit_blas_threads
 
 log = logging.getLogger("mm.trainer")
 
@@ -102,11 +103,10 @@ def run_job(
 ) -> JobResult:
     """Build, evaluate, draw and upload one manifold. Raises ConstructionError on bad input.
 
-    ``blas_threads``: BLAS pool size while training (1 is much faster on a busy machine).
+    ``blas_threads``: at most this many BLAS threads while training (1 is much faster on a
+    busy machine; ``None`` or 0 leaves the pool alone).
     """
-    from services.trainer.blas import blas_threads as limit
-
-    with limit(blas_threads):
+    with limit_blas_threads(blas_threads or None):
         return _run_job(
             sequences,
             name=name,

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from services.trainer.blas import blas_threads
 from shared.synthetic import make_dataset
+from shared.ukr import limit_blas_threads
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _one_blas_thread():
     # Many small L-BFGS problems: a single BLAS thread is much faster on a busy machine.
-    with blas_threads(1):
+    with limit_blas_threads(1):
         yield
 
 
