@@ -215,9 +215,9 @@ def test_latent_figure(reader, cap) -> None:
 
 
 @pytest.mark.slow
+# Rendering does not touch the database: once, on SQLite (not per backend).
+@pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_grid_figure(store: LiveStore, reader, cap) -> None:
-    if "postgres" in store.settings.database_url:
-        pytest.skip("rendering does not depend on the backend; done once, on SQLite")
     r = reader.get("/manifolds/cap/figures/grid.png", params={"version": 1}, timeout=120)
     # Headless rendering works on these machines (EGL); a 503 here is a failure.
     assert r.status_code == 200, r.text
