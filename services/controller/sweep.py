@@ -31,6 +31,7 @@ from services.controller.runner import ControllerError, TurnRunner
 from services.controller.settings import ControllerSettings
 from services.trainer.construction import METHODS, PaperConfig, build
 from shared.dataset import Dataset
+from shared.scene import SceneParams
 from shared.ukr import limit_blas_threads
 
 RADII = (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
@@ -154,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--delay must be within 0..500 states")
     if not args.paper_radius_scale > 0:
         p.error("--paper-radius-scale must be > 0")
+    for r in args.radii:  # refuse a radius the scene cannot build before any work
+        try:
+            SceneParams(cap_radius_cm=r)
+        except ValueError as exc:
+            p.error(f"--radii: {exc}")
     try:
         dataset = Dataset.load(args.dataset)
     except (OSError, ValueError) as exc:

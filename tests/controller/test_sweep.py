@@ -46,5 +46,8 @@ def test_cli(small_dataset, tmp_path, capsys):
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     assert out["structured"][0]["radius_cm"] == 2.5
+    with pytest.raises(SystemExit) as exc:  # refused before any work
+        S.main(["--dataset", str(path), "--radii", "9"])
+    assert exc.value.code == 2 and "--radii" in capsys.readouterr().err
     assert S.main(["--dataset", str(tmp_path / "missing.npz")]) == 2
     assert "cannot read dataset" in capsys.readouterr().err
