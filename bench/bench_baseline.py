@@ -5,7 +5,7 @@ The dataset is ``MM_BENCH_DATASET`` if set, else the synthetic default-like data
 (``shared.synthetic``: 5 radii x 5 sequences of 30-45 postures, seed 0). Per method:
 the fit on the whole dataset (best of 3 for the ProMP; the trainer's own
 ``train_time_s`` for the manifolds) and the leave-one-radius-out error of every inner
-radius, all computed the trainer's way (``shared.baseline``), with one BLAS thread.
+radius, all computed the trainer's way (``shared.promp``), with one BLAS thread.
 
 ``python -m bench.bench_baseline --turning DATASET.npz`` also plays every model's
 movement at the true radius through a lockstep physics service (its own router and
@@ -45,7 +45,7 @@ def _row(name: str, fit_s: float, loro: dict[float, float], radii: list[float]) 
 
 
 def loro_table(ds) -> str:
-    from shared.baseline import ContextualProMP, leave_one_radius_out, manifold_leave_one_radius_out
+    from shared.promp import ContextualProMP, leave_one_radius_out, manifold_leave_one_radius_out
     from shared.ukr import limit_blas_threads
 
     inner = ds.radii[1:-1]
@@ -73,7 +73,7 @@ def loro_table(ds) -> str:
 # --- turning through the physics --------------------------------------------------------------
 def turning_table(ds, cycles: int = 3) -> str:
     from shared import bus
-    from shared.baseline import turning_comparison
+    from shared.promp import turning_comparison
     from shared.settings import BusSettings
     from shared.ukr import limit_blas_threads
 
@@ -83,7 +83,7 @@ def turning_table(ds, cycles: int = 3) -> str:
     hand = "bench-baseline"
     env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND=hand)
     with (
-        service("shared.commands.router", base, "router ready"),
+        service("services.cli.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
         service("services.physics", env, "physics ready"),
         limit_blas_threads(1),

@@ -2,7 +2,7 @@
 
 Starts a router and a lockstep physics service, then records one scripted
 sequence per default radius with the bus client the datasource uses
-(``BusPhysics``): IK for the seeded variation, lead-in and one cycle of
+(``PhysicsClient``): IK for the seeded variation, lead-in and one cycle of
 ~550 targets x 2 steps, sampled to 30-45 postures.
 
 Run: ``make bench`` or ``.venv/bin/python -m bench.run_all datasource``.
@@ -18,9 +18,9 @@ from bench.bench_physics import _free_port, _proc
 
 def main() -> None:
     from services.datasource import recorder as rec
-    from services.datasource.physics_client import BusPhysics
     from shared import bus
-    from shared.messages.demos import DEFAULT_RADII_CM
+    from shared.tasks.cap_turning import DEFAULT_RADII_CM
+    from shared.physics_client import PhysicsClient
     from shared.settings import BusSettings
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
@@ -29,12 +29,12 @@ def main() -> None:
     env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="bench")
     rows = []
     with (
-        _proc("shared.commands.router", base, "router ready"),
+        _proc("services.cli.router", base, "router ready"),
         _proc("services.physics", env, "physics ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
-        physics = BusPhysics(session, "bench")
-        physics.check()
+        physics = PhysicsClient(session, "bench")
+        physics.check_lockstep()
         t_all = time.perf_counter()
         for sid, radius in enumerate(DEFAULT_RADII_CM):
             r = rec.record_scripted(physics, radius, sid, seed=0)

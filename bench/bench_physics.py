@@ -27,8 +27,8 @@ STEP_S = 0.002
 
 
 def bench_sim() -> list[tuple[str, float]]:
-    from services.physics.sim import HandSim
     from shared.capturn import CapTurnCycle
+    from shared.sim import HandSim
 
     cycle = CapTurnCycle(cap_radius_cm=2.5)
     _, plan = cycle.postures(rate_hz=250, n_cycles=3)
@@ -82,7 +82,7 @@ def bench_service(seconds: float) -> dict[str, object]:
     out: dict[str, object] = {}
     _, plan = CapTurnCycle(cap_radius_cm=2.5).postures(rate_hz=250, n_cycles=3)
     with (
-        service("shared.commands.router", base, "router ready"),
+        service("services.cli.router", base, "router ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
         # --- lockstep -------------------------------------------------------------

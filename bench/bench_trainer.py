@@ -38,8 +38,8 @@ def _dataset():
 
 
 def main() -> None:
-    from services.trainer.construction import build
-    from services.trainer.evaluation import evaluate
+    from shared.construction import build
+    from shared.evaluation import evaluate
     from shared.ukr import limit_blas_threads
 
     ds, source = _dataset()

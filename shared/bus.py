@@ -9,7 +9,6 @@ import json
 import logging
 import signal
 import threading
-import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -19,13 +18,14 @@ from typing import Any
 import zenoh
 
 from shared import keys
+from shared.errors import InputError, ManifoldsError, UnavailableError
 from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ErrorReply, Message, MessageError
 from shared.settings import BusSettings, RouterSettings, fail
 
 log = logging.getLogger("mm.bus")
 
 
-class BusError(RuntimeError):
+class BusError(UnavailableError):
     """The bus could not be reached or used; the message names the setting to fix."""
 
 
@@ -128,16 +128,21 @@ def wait_alive(
     service: str,
     instance: str | None = None,
     timeout_s: float = 10.0,
-    poll_s: float = 0.1,
 ) -> bool:
     """Block until ``mm/alive/<service>/<instance or any>`` exists, or time out."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for p in live_participants(session, timeout_s=min(1.0, timeout_s)):
-            if p.service == service and (instance is None or p.instance == instance):
-                return True
-        time.sleep(poll_s)
-    return False
+    key = keys.alive_any(service) if instance is None else keys.alive(service, instance)
+    seen = threading.Event()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.set()
+
+    # history=True: a token declared before the subscriber counts too
+    sub = session.liveliness().declare_subscriber(key, on_token, history=True)
+    try:
+        return seen.wait(timeout_s)
+    finally:
+        sub.undeclare()
 
 
 # --- publishing and replying ---------------------------------------------------------
@@ -227,6 +232,122 @@ def decode_or_drop(
     except Exception as exc:  # noqa: BLE001 - a bad payload must never kill a service
         counter.drop(where, f"{type(exc).__name__}: {exc}")
     return None
+
+
+# --- receiving -------------------------------------------------------------------------------
+def receive_loop(source: Any, handle: Callable[[Any], None], name: str) -> threading.Thread:
+    """A thread that blocks on ``source.recv()`` (a FifoChannel subscriber or queryable) and
+    hands each item to ``handle`` until the session closes (which ends the channel).
+
+    ``handle`` must not raise for a bad item (count or reply it); if it does, the error
+    is logged and the loop goes on.
+    """
+
+    def loop() -> None:
+        while True:
+            try:
+                item = source.recv()
+            except zenoh.ZError:
+                return  # channel closed: the session is shutting down
+            try:
+                handle(item)
+            except Exception:  # noqa: BLE001 - one bad item must not end the loop
+                log.exception("%s: handling an item failed", name)
+
+    thread = threading.Thread(target=loop, name=name, daemon=True)
+    thread.start()
+    return thread
+
+
+class Latest:
+    """A one-slot mailbox for "the newest sample only", fed by a subscriber callback.
+
+    ``put`` (from Zenoh's callback thread) replaces what is waiting and counts the
+    replaced item as skipped; ``get(timeout_s)`` blocks until an item arrives. This is
+    ``RingChannel(1)`` with a timeout: zenoh-python 1.10's ``recv()`` has none, and a
+    consumer that must notice a shutdown or a lost peer within a tenth of a second
+    cannot block in it (``undeclare`` from another thread while ``recv`` blocks fails
+    with "Already borrowed").
+    """
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: Any = None
+        self._has = False
+        self.skipped = 0
+
+    def put(self, item: Any) -> None:
+        with self._cond:
+            if self._has:
+                self.skipped += 1
+            self._item, self._has = item, True
+            self._cond.notify()
+
+    def get(self, timeout_s: float) -> Any | None:
+        """The newest item (taking it), or None after ``timeout_s``."""
+        with self._cond:
+            if not self._has and not self._cond.wait_for(lambda: self._has, timeout_s):
+                return None
+            item, self._item, self._has = self._item, None, False
+            return item
+
+    def clear(self) -> None:
+        with self._cond:
+            self._item, self._has = None, False
+
+
+def query_payload(query: zenoh.Query) -> bytes | None:
+    return query.payload.to_bytes() if query.payload is not None else None
+
+
+def serve(
+    queryable: Any,
+    handler: Callable[[bytes | None], bytes],
+    encoding: str,
+    name: str,
+    on_exit: Callable[[], None] | None = None,
+) -> threading.Thread:
+    """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
+    the session closes: ``handler(payload) -> reply bytes``.
+
+    A refusal is an error reply, never a dead loop: an :class:`~shared.errors.InputError`
+    (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
+    says what failed, and an unexpected exception is logged with its traceback and
+    answered with its type. ``on_exit`` runs in the thread when it ends (e.g. to close
+    a GL context the thread owns).
+    """
+
+    def answer(query: zenoh.Query) -> None:
+        with query:
+            try:
+                reply = handler(query_payload(query))
+            except InputError as exc:
+                log.warning("%s request refused: %s", name, exc)
+                reply_error(query, str(exc), exc.field)
+            except ManifoldsError as exc:
+                log.error("%s request failed: %s", name, exc)
+                reply_error(query, str(exc))
+            except Exception as exc:  # noqa: BLE001 - reply, log, keep serving
+                log.exception("%s request failed", name)
+                reply_error(query, f"{type(exc).__name__}: {exc}")
+            else:
+                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(encoding))
+
+    def loop() -> None:
+        try:
+            while True:
+                try:
+                    query = queryable.recv()
+                except zenoh.ZError:
+                    return  # channel closed: the session is shutting down
+                answer(query)
+        finally:
+            if on_exit is not None:
+                on_exit()
+
+    thread = threading.Thread(target=loop, name=name, daemon=True)
+    thread.start()
+    return thread
 
 
 # --- running until told to stop ------------------------------------------------------------

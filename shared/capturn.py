@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 
 from shared import hand_model as hm
 from shared import scene as sc
+from shared.tasks.cap_turning import CYCLE_S
 
 FINGERS = ("ff", "mf", "rf", "th")  # the little finger stays out of the way
 
@@ -62,7 +63,7 @@ class CapTurnCycle:
     thumb_angle_deg: float = 170.0
     release_out_mm: float = 12.0
     release_up_mm: float = 25.0
-    duration_s: float = 2.2
+    duration_s: float = CYCLE_S
     start_angle_deg: float = -15.0
 
     # Keyframes as fractions of the cycle: (phase, radial offset, lift, twist fraction)

@@ -30,18 +30,20 @@ from typing import Any
 
 import numpy as np
 
+from shared.errors import InputError
 from shared.hand_model import JOINT_NAMES, N_JOINTS
+from shared.keys import DEFAULT_TASK
 
 FORMAT = "mm-dataset"
 FORMAT_VERSION = 1
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     """A dataset file or sequence that is malformed; the message names the field."""
 
 
 @dataclass(frozen=True)
-class Sequence:
+class Demonstration:
     """One demonstration: a movement cycle sampled to ``n`` postures."""
 
     sequence_id: int
@@ -91,8 +93,8 @@ class Sequence:
 
 @dataclass
 class Dataset:
-    sequences: list[Sequence]
-    task: str = "cap-turning"
+    sequences: list[Demonstration]
+    task: str = DEFAULT_TASK
     seed: int | None = None
     demonstrator_version: str = ""
     created: str = field(default_factory=lambda: datetime.now(UTC).isoformat(timespec="seconds"))
@@ -107,8 +109,8 @@ class Dataset:
     def radii(self) -> list[float]:
         return sorted({s.radius_cm for s in self.sequences})
 
-    def by_radius(self) -> dict[float, list[Sequence]]:
-        groups: dict[float, list[Sequence]] = {}
+    def by_radius(self) -> dict[float, list[Demonstration]]:
+        groups: dict[float, list[Demonstration]] = {}
         for s in self.sequences:
             groups.setdefault(s.radius_cm, []).append(s)
         return dict(sorted(groups.items()))
@@ -240,7 +242,7 @@ class Dataset:
         for i in range(n_seq):
             rows = index == i
             sequences.append(
-                Sequence(
+                Demonstration(
                     sequence_id=int(a["seq_id"][i]),
                     radius_cm=float(a["seq_radius_cm"][i]),
                     postures=a["postures"][rows],
@@ -252,16 +254,33 @@ class Dataset:
             )
         return cls(
             sequences=sequences,
-            task=str(meta.get("task", "cap-turning")),
+            task=str(meta.get("task", DEFAULT_TASK)),
             seed=meta.get("seed"),
             demonstrator_version=str(meta.get("demonstrator_version", "")),
             created=str(meta.get("created", "")),
         )
 
 
-def concat(datasets: Iterable[Dataset]) -> Dataset:
-    datasets = list(datasets)
-    return Dataset(
-        sequences=[s for d in datasets for s in d.sequences],
-        task=datasets[0].task if datasets else "cap-turning",
-    )
+def as_demonstrations(
+    data: Dataset | Iterable[Demonstration], name: str = "dataset"
+) -> list[Demonstration]:
+    """The demonstrations of a Dataset or of an iterable of them; DatasetError otherwise."""
+    if isinstance(data, Dataset):
+        seqs = list(data.sequences)
+    elif isinstance(data, Demonstration):
+        raise DatasetError(f"{name} must be a Dataset or a list of Demonstrations, got one")
+    else:
+        try:
+            seqs = list(data)
+        except TypeError:
+            raise DatasetError(
+                f"{name} must be a Dataset or a list of Demonstrations, got {type(data).__name__}"
+            ) from None
+    for i, s in enumerate(seqs):
+        if not isinstance(s, Demonstration):
+            raise DatasetError(
+                f"{name}[{i}] is a {type(s).__name__}, not a shared.dataset.Demonstration"
+            )
+    if not seqs:
+        raise DatasetError(f"{name} has no sequences")
+    return seqs

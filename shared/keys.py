@@ -8,11 +8,17 @@ from __future__ import annotations
 
 import re
 
+from shared.tasks.cap_turning import TASK as DEFAULT_TASK
+
 ROOT = "mm"
 DEFAULT_HAND = "rh"
-DEFAULT_TASK = "cap-turning"
 
-_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+#: one chunk of a key expression: a hand, task, service, instance or manifold name
+CHUNK_PATTERN = r"^[A-Za-z0-9_.\-]+$"
+#: a manifold name: a key chunk that starts with a letter or digit, at most 64 characters
+#: (it is also a store name and a URL path segment)
+MANIFOLD_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
+_CHUNK = re.compile(CHUNK_PATTERN)
 
 
 def _chunk(value: str, what: str) -> str:
@@ -28,6 +34,11 @@ def alive(service: str, instance: str) -> str:
 
 
 ALIVE_ALL = f"{ROOT}/alive/**"
+
+
+def alive_any(service: str) -> str:
+    """Every instance of ``service``: ``mm/alive/<service>/*``."""
+    return f"{ROOT}/alive/{_chunk(service, 'service')}/*"
 
 
 def parse_alive(key: str) -> tuple[str, str]:
@@ -86,6 +97,11 @@ def demo(task: str, sequence_id: int) -> str:
     if not isinstance(sequence_id, int) or sequence_id < 0:
         raise ValueError(f"sequence_id must be a non-negative int, got {sequence_id!r}")
     return f"{ROOT}/demos/{_chunk(task, 'task')}/{sequence_id}"
+
+
+def demos_any(task: str) -> str:
+    """Every demonstration and the completion message of ``task``: ``mm/demos/<task>/*``."""
+    return f"{ROOT}/demos/{_chunk(task, 'task')}/*"
 
 
 def demos_done(task: str) -> str:

@@ -19,13 +19,12 @@ the manifold was built. The conventions:
   structured method scales it so that neighbouring radii are about one
   kernel bandwidth apart.
 
-``to_dict()`` is the document of :meth:`shared.ukr.UKR.to_dict` whose
-``params`` also hold the conventions as ``manifold.<key>`` entries (scalars,
-strings and lists: the store keeps them as hyper-parameters); ``from_dict()``
-strips them before ``UKR.from_dict`` and reads them back (a plain UKR document gets default conventions: the latent extent as
-0..100 % and latent = cm). ``metrics()`` gives the same conventions as flat
-``manifold.*`` floats for stores that keep only numbers, and
-``from_ukr_and_metrics()`` rebuilds from them.
+``to_dict()`` is the document of :meth:`shared.ukr.UKR.to_dict` plus one entry,
+``"manifold"``: the conventions (:meth:`conventions`, docs/ukr.md), stored once. The
+trainer uploads this document, the store returns it unchanged
+(``GET /manifolds/<name>/document``), and ``from_dict()`` rebuilds exactly what was
+built, radius knots included. A plain UKR document gets default conventions (the latent
+extent as 0..100 % and latent = cm).
 
 Example:
     >>> m = Manifold.from_dict(doc)                      # doctest: +SKIP
@@ -42,16 +41,20 @@ from typing import Any
 
 import numpy as np
 
+from shared.errors import InputError
+from shared.keys import DEFAULT_TASK
 from shared.ukr import UKR
 
 TIME_DIM = 0
 RADIUS_DIM = 1
-PREFIX = "manifold."
-CONVENTIONS_VERSION = 1
+DOCUMENT_KEY = "manifold"
+CONVENTIONS_VERSION = 2
+#: conventions version 1 travelled as ``manifold.<key>`` entries of the UKR params
+_V1_PREFIX = "manifold."
 _PHASE_GRID = 256
 
 
-class ManifoldError(ValueError):
+class ManifoldError(InputError):
     """A manifold document or argument that does not fit the conventions."""
 
 
@@ -82,7 +85,7 @@ class Manifold:
     phase_span: float
     radius_knots_cm: np.ndarray
     radius_knots_latent: np.ndarray
-    task: str = "cap-turning"
+    task: str = DEFAULT_TASK
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -234,47 +237,31 @@ class Manifold:
 
     # --- serialisation ---------------------------------------------------------------------
     def conventions(self) -> dict[str, Any]:
-        """The conventions as a JSON-able dict (``manifold.<key>`` params in :meth:`to_dict`)."""
+        """The conventions as a JSON-able dict (the ``"manifold"`` entry of :meth:`to_dict`)."""
         return {
             "version": CONVENTIONS_VERSION,
             "method": self.method,
             "task": self.task,
-            "time_dim": TIME_DIM,
-            "radius_dim": RADIUS_DIM,
-            "periodic": self.is_periodic,
-            "phase_origin": self.phase_origin,
-            "phase_span": self.phase_span,
-            "radius_scale": self.radius_scale,
-            "radius_knots_cm": [float(v) for v in self.radius_knots_cm],
-            "radius_knots_latent": [float(v) for v in self.radius_knots_latent],
-            "latent_units": "dim 0: phase_origin + phase_span * phase; dim 1: radius map of cm",
-            **self.extra,
-        }
-
-    def metrics(self) -> dict[str, float]:
-        """The numeric conventions as ``manifold.*`` metrics (for stores that keep only floats).
-
-        Enough to rebuild the conventions with :meth:`from_ukr_and_metrics` when the radius
-        map is linear.
-        """
-        return {
-            f"{PREFIX}phase_origin": self.phase_origin,
-            f"{PREFIX}phase_span": self.phase_span,
-            f"{PREFIX}radius_scale": self.radius_scale,
-            f"{PREFIX}radius_offset": float(
-                self.radius_knots_latent[0] - self.radius_scale * self.radius_knots_cm[0]
-            ),
-            f"{PREFIX}periodic": float(self.is_periodic),
-            f"{PREFIX}structured": float(self.method == "structured"),
+            "time": {
+                "dim": TIME_DIM,
+                "periodic": self.is_periodic,
+                "origin": self.phase_origin,
+                "span": self.phase_span,
+            },
+            "parameters": [
+                {
+                    "name": "radius_cm",
+                    "dim": RADIUS_DIM,
+                    "knots": [float(v) for v in self.radius_knots_cm],
+                    "latent_knots": [float(v) for v in self.radius_knots_latent],
+                }
+            ],
+            "extra": dict(self.extra),
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """``UKR.to_dict()`` whose ``params`` also hold :meth:`conventions` as ``manifold.*``."""
-        doc = dict(self.ukr.to_dict())
-        params = dict(doc.get("params") or {})
-        params.update({f"{PREFIX}{k}": v for k, v in self.conventions().items()})
-        doc["params"] = params
-        return doc
+        """``UKR.to_dict()`` plus the conventions under ``"manifold"``."""
+        return {**self.ukr.to_dict(), DOCUMENT_KEY: self.conventions()}
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> Manifold:
@@ -282,52 +269,40 @@ class Manifold:
         if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
             raise ManifoldError("a manifold document is a dict with 'params'")
         params = dict(doc["params"])
-        conv = {k[len(PREFIX) :]: params.pop(k) for k in list(params) if k.startswith(PREFIX)}
-        ukr = UKR.from_dict({**doc, "params": params})
-        if not conv:
+        legacy = {
+            k[len(_V1_PREFIX) :]: params.pop(k) for k in list(params) if k.startswith(_V1_PREFIX)
+        }
+        ukr = UKR.from_dict(
+            {k: v for k, v in doc.items() if k != DOCUMENT_KEY} | {"params": params}
+        )
+        conv = doc.get(DOCUMENT_KEY)
+        if conv is None and legacy:
+            conv = _from_v1(legacy)
+        if conv is None:
             return cls.from_ukr(ukr, method="structured" if _time_periodic(ukr) else "paper")
+        if not isinstance(conv, dict):
+            raise ManifoldError(f"'{DOCUMENT_KEY}' must be an object, got {type(conv).__name__}")
         if int(conv.get("version", 0)) > CONVENTIONS_VERSION:
             raise ManifoldError(f"manifold conventions version {conv['version']} is too new")
-        if int(conv.get("time_dim", 0)) != TIME_DIM or int(conv.get("radius_dim", 1)) != RADIUS_DIM:
-            raise ManifoldError("only time_dim=0 and radius_dim=1 are supported")
-        known = {
-            "version", "method", "task", "time_dim", "radius_dim", "periodic", "phase_origin",
-            "phase_span", "radius_scale", "radius_knots_cm", "radius_knots_latent", "latent_units",
-        }  # fmt: skip
         try:
+            time_axis = conv["time"]
+            (radius,) = conv["parameters"]
+            if int(time_axis["dim"]) != TIME_DIM or int(radius["dim"]) != RADIUS_DIM:
+                raise ManifoldError("only time dim 0 and radius dim 1 are supported")
             return cls(
                 ukr=ukr,
-                method=str(conv.get("method", "paper")),
-                phase_origin=float(conv["phase_origin"]),
-                phase_span=float(conv["phase_span"]),
-                radius_knots_cm=np.asarray(conv["radius_knots_cm"], dtype=np.float64),
-                radius_knots_latent=np.asarray(conv["radius_knots_latent"], dtype=np.float64),
-                task=str(conv.get("task", "cap-turning")),
-                extra={k: v for k, v in conv.items() if k not in known},
+                method=str(conv["method"]),
+                phase_origin=float(time_axis["origin"]),
+                phase_span=float(time_axis["span"]),
+                radius_knots_cm=np.asarray(radius["knots"], dtype=np.float64),
+                radius_knots_latent=np.asarray(radius["latent_knots"], dtype=np.float64),
+                task=str(conv.get("task", DEFAULT_TASK)),
+                extra=dict(conv.get("extra") or {}),
             )
         except (KeyError, TypeError, ValueError) as exc:
-            raise ManifoldError(f"malformed 'manifold' entry: {exc}") from None
-
-    @classmethod
-    def from_ukr_and_metrics(
-        cls, ukr: UKR, metrics: dict[str, float], *, task: str = "cap-turning"
-    ) -> Manifold:
-        """Rebuild from a UKR and the ``manifold.*`` entries of :meth:`metrics`."""
-        get = metrics.get
-        scale = float(get(f"{PREFIX}radius_scale", 1.0))
-        offset = float(get(f"{PREFIX}radius_offset", 0.0))
-        method = "structured" if get(f"{PREFIX}structured", 0.0) else "paper"
-        m = cls.from_ukr(
-            ukr,
-            method=method,
-            radius_scale=scale,
-            phase_origin=get(f"{PREFIX}phase_origin"),
-            task=task,
-        )
-        if f"{PREFIX}phase_span" in metrics and not m.is_periodic:
-            m.phase_span = float(metrics[f"{PREFIX}phase_span"])
-        m.radius_knots_latent = m.radius_knots_latent + offset
-        return m
+            if isinstance(exc, ManifoldError):
+                raise
+            raise ManifoldError(f"malformed '{DOCUMENT_KEY}' entry: {exc!r}") from None
 
     @classmethod
     def from_ukr(
@@ -337,7 +312,7 @@ class Manifold:
         method: str,
         radius_scale: float = 1.0,
         phase_origin: float | None = None,
-        task: str = "cap-turning",
+        task: str = DEFAULT_TASK,
     ) -> Manifold:
         """Wrap a fitted UKR with linear conventions.
 
@@ -365,6 +340,33 @@ class Manifold:
         )
 
 
+def _from_v1(conv: dict[str, Any]) -> dict[str, Any]:
+    """Conventions version 1 (flat ``manifold.*`` params) in the version 2 layout."""
+    known = {
+        "version", "method", "task", "time_dim", "radius_dim", "periodic", "phase_origin",
+        "phase_span", "radius_scale", "radius_knots_cm", "radius_knots_latent", "latent_units",
+    }  # fmt: skip
+    return {
+        "version": 1,
+        "method": conv.get("method", "paper"),
+        "task": conv.get("task", DEFAULT_TASK),
+        "time": {
+            "dim": conv.get("time_dim", TIME_DIM),
+            "origin": conv.get("phase_origin"),
+            "span": conv.get("phase_span"),
+        },
+        "parameters": [
+            {
+                "name": "radius_cm",
+                "dim": conv.get("radius_dim", RADIUS_DIM),
+                "knots": conv.get("radius_knots_cm"),
+                "latent_knots": conv.get("radius_knots_latent"),
+            }
+        ],
+        "extra": {k: v for k, v in conv.items() if k not in known},
+    }
+
+
 def _time_periodic(ukr: UKR) -> float | None:
     periodic = getattr(ukr, "periodic", None) or {}
     return {int(k): float(v) for k, v in periodic.items()}.get(TIME_DIM)
@@ -380,28 +382,4 @@ def _interp_linear(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     return y if y.ndim else y[()]
 
 
-# --- module-level helpers (for consumers holding a Manifold) -------------------------------
-def radius_to_latent(manifold: Manifold, radius_cm: Any) -> np.ndarray:
-    return manifold.radius_to_latent(radius_cm)
-
-
-def latent_to_radius(manifold: Manifold, latent: Any) -> np.ndarray:
-    return manifold.latent_to_radius(latent)
-
-
-def phase_to_latent(manifold: Manifold, phase: Any) -> np.ndarray:
-    return manifold.phase_to_latent(phase)
-
-
-def latent_to_phase(manifold: Manifold, latent: Any) -> np.ndarray:
-    return manifold.latent_to_phase(latent)
-
-
-__all__ = [
-    "Manifold",
-    "ManifoldError",
-    "latent_to_phase",
-    "latent_to_radius",
-    "phase_to_latent",
-    "radius_to_latent",
-]
+__all__ = ["Manifold", "ManifoldError"]

@@ -28,9 +28,10 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shared import scene as sc  # noqa: E402
+from shared.errors import OperationError
 
 
-class RenderError(RuntimeError):
+class RenderError(OperationError):
     """Rendering is unavailable or was asked for something that does not exist."""
 
 

@@ -20,9 +20,8 @@ Example:
 from __future__ import annotations
 
 import importlib.util
-import math
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +33,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shared import hand_model as hm  # noqa: E402
-
-# --- parameter bounds (one place; messages and the service reuse them) ----------
-CAP_RADIUS_CM_RANGE = (1.0, 4.0)
-CAP_HEIGHT_CM_RANGE = (0.5, 4.0)
-FRICTION_TORQUE_RANGE = (0.0, 0.5)  # [N m]
-DAMPING_RANGE = (0.0, 0.5)  # [N m s / rad]
+from shared.tasks.cap_turning import CAMERAS, SceneError, SceneParams  # noqa: E402, F401
 
 TIMESTEP = 0.002  # [s]
 CAP_CENTRE = np.array([0.0, 0.0, 0.20])  # [m], world frame
@@ -51,7 +45,6 @@ CAP_ARMATURE = 5e-4  # [kg m^2]; with a tiny armature frictionloss acts like a d
 CAP_BODY = "cap"
 CAP_JOINT = "cap:hinge"
 CAP_GEOM = "cap:geom"
-CAMERAS: tuple[str, ...] = ("front", "side", "top", "closeup", "thumb")
 
 HAND_MOUNT = "robot0:hand mount"
 # Mount -> palm offset in the mount frame (robot.xml: forearm, wrist, palm bodies).
@@ -61,65 +54,6 @@ _MOUNT_TO_PALM = np.array([0.0, 0.01, 0.29])
 _MOUNT_ROT = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 _HAND_FILES = ("shared.xml", "shared_asset.xml", "robot.xml")
-
-
-class SceneError(ValueError):
-    """An invalid scene parameter; ``field`` names it."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
-
-
-@dataclass(frozen=True)
-class SceneParams:
-    """What a scene reset can choose.
-
-    Args:
-        cap_radius_cm: cap radius [cm], 1.0-4.0 (the paper uses 1.5-3.5).
-        cap_height_cm: cap height [cm].
-        friction_torque: dry friction torque of the cap hinge [N m].
-        damping: viscous damping of the cap hinge [N m s / rad].
-        seed: if given, the hand starts from the open posture plus a small
-            seeded joint jitter (std 0.01 rad); ``None`` starts exactly open.
-    """
-
-    cap_radius_cm: float = 2.5
-    cap_height_cm: float = 1.5
-    friction_torque: float = 0.01
-    damping: float = 0.002
-    seed: int | None = None
-
-    def __post_init__(self) -> None:
-        _check("cap_radius_cm", self.cap_radius_cm, CAP_RADIUS_CM_RANGE, "cm")
-        _check("cap_height_cm", self.cap_height_cm, CAP_HEIGHT_CM_RANGE, "cm")
-        _check("friction_torque", self.friction_torque, FRICTION_TORQUE_RANGE, "N m")
-        _check("damping", self.damping, DAMPING_RANGE, "N m s/rad")
-        if self.seed is not None and (
-            isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0
-        ):
-            raise SceneError("seed", f"must be a non-negative integer or None, got {self.seed!r}")
-
-    @property
-    def cap_radius(self) -> float:
-        """Cap radius [m]."""
-        return self.cap_radius_cm / 100.0
-
-    @property
-    def cap_height(self) -> float:
-        """Cap height [m]."""
-        return self.cap_height_cm / 100.0
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def _check(name: str, value: Any, bounds: tuple[float, float], unit: str) -> None:
-    lo, hi = bounds
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise SceneError(name, f"must be a number, got {value!r}")
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise SceneError(name, f"must be within {lo}-{hi} {unit}, got {value!r}")
 
 
 def hand_asset_dir() -> Path:
@@ -192,10 +126,6 @@ class Scene:
             "n_joints": hm.N_JOINTS,
             "n_actuators": int(self.model.nu),
         }
-
-    def open_posture(self) -> np.ndarray:
-        """The posture a reset starts from (24,) [rad]: fingers straight, thumb aside."""
-        return open_posture()
 
 
 def open_posture() -> np.ndarray:

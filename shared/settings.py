@@ -13,6 +13,9 @@ from typing import Annotated, Any, NoReturn, TypeVar
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from shared import keys
+from shared.errors import InputError
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 EndpointList = Annotated[list[str], NoDecode]
@@ -49,7 +52,7 @@ class BusSettings(MMSettings):
     connect_timeout_ms: int = Field(default=3000, ge=100, le=600_000)
     # A short link lease makes a frozen peer visible (liveliness) in about a second.
     lease_ms: int = Field(default=1000, ge=200, le=60_000)
-    instance: str = Field(default="main", pattern=r"^[A-Za-z0-9_.\-]+$")
+    instance: str = Field(default="main", pattern=keys.CHUNK_PATTERN)
 
     _split = field_validator("connect", mode="before")(_split_endpoints)
 
@@ -78,8 +81,8 @@ class StoreClientSettings(MMSettings):
     timeout_s: float = Field(default=10.0, gt=0, le=600)
 
 
-class SettingsError(SystemExit):
-    """Raised (exit code 2) when a setting is invalid; its message is one line."""
+class SettingsError(InputError):
+    """An invalid setting; its message is one line naming the variable (the CLI exits 2)."""
 
 
 S = TypeVar("S", bound=BaseSettings)

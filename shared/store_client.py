@@ -3,10 +3,11 @@
 ::
 
     with StoreClient() as store:                 # MM_STORE_URL, MM_STORE_TOKEN
-        created = store.upload("cap", model, task="cap-turning", method="paper")
+        created = store.upload("cap", manifold, task="cap-turning", method="paper")
         postures = store.evaluate("cap", [[0.3, 2.5]])
         latent, residuals = store.project("cap", postures)
         model = store.load_model("cap")          # a shared.ukr.UKR
+        manifold, version = store.load_manifold("cap")  # a shared.manifold.Manifold
 
 Every failure raises a :class:`StoreError` subclass whose message says what to
 fix: :class:`StoreUnavailable` (cannot connect), :class:`StoreNotFound` (404),
@@ -21,6 +22,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from shared.errors import ManifoldsError
+from shared.keys import DEFAULT_TASK
 from shared.settings import StoreClientSettings
 
 __all__ = [
@@ -34,7 +37,7 @@ __all__ = [
 ]
 
 
-class StoreError(RuntimeError):
+class StoreError(ManifoldsError, RuntimeError):
     """Any failure talking to the store; ``status`` is the HTTP status (None if none)."""
 
     def __init__(self, message: str, status: int | None = None, detail: Any = None):
@@ -182,6 +185,21 @@ class StoreClient:
 
         return UKR.from_bytes(self.download_model(name, version))
 
+    def document(self, name: str, version: int | None = None) -> dict[str, Any]:
+        """The model document exactly as uploaded (``UKR.to_dict()`` / ``Manifold.to_dict()``)."""
+        return self._request(
+            "GET", f"/manifolds/{name}/document", params=self._version(version)
+        ).json()
+
+    def load_manifold(self, name: str, version: int | None = None) -> tuple[Any, int]:
+        """``(Manifold, version)``: the version (default the latest) rebuilt from its document,
+        conventions and all, exactly as the trainer built it."""
+        from shared.manifold import Manifold
+
+        if version is None:
+            version = int(self.get(name, arrays=False)["version"])
+        return Manifold.from_dict(self.document(name, version)), int(version)
+
     def figure(self, name: str, kind: str = "latent", version: int | None = None) -> bytes:
         """PNG bytes of ``latent`` (Fig. 3) or ``grid`` (Fig. 4)."""
         if kind not in ("latent", "grid"):
@@ -241,7 +259,7 @@ class StoreClient:
         name: str,
         model: Any,
         *,
-        task: str = "cap-turning",
+        task: str = DEFAULT_TASK,
         method: str = "paper",
         metrics: dict[str, float] | None = None,
     ) -> dict[str, Any]:

@@ -35,10 +35,11 @@ from collections.abc import Sequence as SequenceABC
 
 import numpy as np
 
-from shared.dataset import Dataset, Sequence
+from shared.dataset import Dataset, Demonstration
 from shared.hand_model import JOINT_RANGES, N_JOINTS
+from shared.tasks.cap_turning import DEFAULT_RADII_CM
 
-DEFAULT_RADII: tuple[float, ...] = (1.5, 2.0, 2.5, 3.0, 3.5)
+DEFAULT_RADII: tuple[float, ...] = DEFAULT_RADII_CM
 RADIUS_REF_CM = 2.5
 HARMONICS = 3
 CYCLE_SEED = 20080922  # fixes the shape of the ideal cycle (not the per-sequence variation)
@@ -92,7 +93,7 @@ def make_sequence(
     drift_deg: float = 0.5,
     duration_s: float = 2.2,
     hold: tuple[float, float] | None = None,
-) -> tuple[Sequence, np.ndarray]:
+) -> tuple[Demonstration, np.ndarray]:
     """One demonstration and its true phases (n,) (for tests).
 
     ``hold=(t0, t1)``: between these fractions of the samples the movement almost stops
@@ -119,7 +120,7 @@ def make_sequence(
     twist = np.radians(30.0) * (2.5 / radius_cm) ** 0.5
     ramp = np.clip((phase - 0.2) / 0.4, 0.0, 1.0)
     cap = twist * ramp * ramp * (3 - 2 * ramp)
-    seq = Sequence(
+    seq = Demonstration(
         sequence_id=sequence_id,
         radius_cm=float(radius_cm),
         postures=postures,

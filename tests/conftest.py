@@ -2,7 +2,7 @@
 
 * every test starts with no ``MM_*`` variables from the caller's environment;
 * ``router_endpoint``: one real Zenoh router process (the project's own,
-  ``python -m shared.commands.router``) on a free loopback port for the session;
+  ``python -m services.cli.router``) on a free loopback port for the session;
 * ``router``: that endpoint, with ``MM_ROUTER_LISTEN`` / ``MM_BUS_CONNECT`` set
   so that sessions and child processes started by the test use it.
 """
@@ -29,7 +29,7 @@ def router_endpoint() -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
     env["MM_ROUTER_LISTEN"] = endpoint
-    with python_module("shared.commands.router", env=env) as router:
+    with python_module("services.cli.router", env=env) as router:
         router.wait_for_line("router ready", timeout=20)
         yield endpoint
         assert router.alive(), f"the test router died:\n{router.output[-2000:]}"
@@ -49,3 +49,62 @@ def bus_session(router: str) -> Iterator[object]:
 
     with open_session() as session:
         yield session
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_blas_thread():
+    # Small problems: one BLAS thread is faster on a busy machine (and deterministic).
+    from shared.ukr import limit_blas_threads
+
+    with limit_blas_threads(1):
+        yield
+
+
+# --- datasets and manifolds shared by several test packages ------------------------------
+@pytest.fixture(scope="session")
+def synthetic_dataset():
+    """Five radii x 3 sequences of the seeded synthetic family (shared.synthetic)."""
+    from shared.synthetic import make_dataset
+
+    return make_dataset(sequences_per_radius=3, seed=5, n_range=(30, 40))
+
+
+@pytest.fixture(scope="session")
+def small_dataset():
+    """Four radii x 2 short synthetic sequences: quick to train on."""
+    from shared.synthetic import make_dataset
+
+    return make_dataset((1.5, 2.0, 2.5, 3.0), sequences_per_radius=2, seed=3, n_range=(30, 36))
+
+
+@pytest.fixture(scope="session")
+def built(small_dataset):
+    """Both constructions of ``small_dataset``."""
+    from shared.construction import build
+    from shared.messages.trainer import METHODS
+
+    return {m: build(small_dataset, m) for m in METHODS}
+
+
+@pytest.fixture
+def dataset_file(tmp_path, small_dataset):
+    return small_dataset.save(tmp_path / "small.npz")
+
+
+@pytest.fixture(scope="session")
+def recorded_dataset():
+    """Five radii x 3 sequences recorded with the scripted demonstrator through the
+    physics logic in this process (lockstep, the same bytes as through the bus)."""
+    from services.datasource.local import LocalPhysics
+    from services.datasource.recorder import record_dataset
+
+    dataset, _ = record_dataset(LocalPhysics(), [1.5, 2.0, 2.5, 3.0, 3.5], sequences=3, seed=3)
+    return dataset
+
+
+@pytest.fixture(scope="session")
+def structured_manifold(recorded_dataset):
+    """The structured manifold of ``recorded_dataset``."""
+    from shared.construction import build
+
+    return build(recorded_dataset, "structured").manifold

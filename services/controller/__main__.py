@@ -10,7 +10,6 @@ physics disappearing.
 from __future__ import annotations
 
 import logging
-import queue
 import sys
 import threading
 import time
@@ -26,9 +25,12 @@ from services.controller.settings import ControllerSettings
 from shared import keys
 from shared.bus import (
     DropCounter,
+    Latest,
     declare_alive,
     hot_publisher,
     open_session_or_fail,
+    query_payload,
+    receive_loop,
     reply_error,
     reply_json,
     shutdown_on_signals,
@@ -48,27 +50,33 @@ log = logging.getLogger("mm.controller")
 
 
 class ZenohHandLink:
-    """HandLink over Zenoh: state topic in, target topic out, physics liveliness watched."""
+    """HandLink over Zenoh: state topic in, target topic out, physics liveliness watched.
+
+    States arrive in a one-slot mailbox (:class:`shared.bus.Latest`): the control acts on
+    the present, so when the controller falls behind physics running faster than real
+    time the backlog is skipped (and counted), not queued.
+    """
 
     def __init__(self, session: zenoh.Session, settings: ControllerSettings, drops: DropCounter):
         self.settings = settings
         self.drops = drops
-        self._states: queue.Queue[bytes] = queue.Queue(maxsize=20_000)
+        self._states = Latest()
         self._alive_physics: set[str] = set()
         self._gone_since: float | None = time.monotonic()
         self._lock = threading.Lock()
-        self.skipped = 0  # states passed over because newer ones were waiting
+        self._physics_up = threading.Event()
         self._pub = hot_publisher(session, keys.hand_target(settings.hand))
-        self._sub = session.declare_subscriber(keys.hand_state(settings.hand), self._on_state)
+        self._sub = session.declare_subscriber(
+            keys.hand_state(settings.hand), lambda sample: self._states.put(sample.payload)
+        )
         self._alive_sub = session.liveliness().declare_subscriber(
-            "mm/alive/physics/*", self._on_alive, history=True
+            keys.alive_any("physics"), self._on_alive, history=True
         )
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            self._states.put_nowait(sample.payload.to_bytes())
-        except queue.Full:
-            self.drops.drop("state queue", "controller too slow: state dropped")
+    @property
+    def skipped(self) -> int:
+        """States passed over because a newer one was waiting."""
+        return self._states.skipped
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         instance = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -76,33 +84,24 @@ class ZenohHandLink:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive_physics.add(instance)
                 self._gone_since = None
+                self._physics_up.set()
             else:
                 self._alive_physics.discard(instance)
                 if not self._alive_physics:
                     self._gone_since = time.monotonic()
+                    self._physics_up.clear()
 
-    def flush(self) -> None:
-        while True:
-            try:
-                self._states.get_nowait()
-            except queue.Empty:
-                return
+    def start_turn(self) -> None:
+        """Forget the states that came before this turn and restart the skip count."""
+        self._states.clear()
+        self._states.skipped = 0
 
     def next_state(self, timeout_s: float) -> HandState | None:
-        """The newest state: the control acts on the present, so a backlog (the controller
-        fell behind physics running faster than real time) is skipped, and counted."""
-        try:
-            raw = self._states.get(timeout=timeout_s)
-        except queue.Empty:
+        payload = self._states.get(timeout_s)
+        if payload is None:
             return None
-        while True:
-            try:
-                raw = self._states.get_nowait()
-            except queue.Empty:
-                break
-            self.skipped += 1
         try:
-            return HandState.decode(raw)
+            return HandState.decode(payload.to_bytes())
         except MessageError as exc:
             self.drops.drop(keys.hand_state(self.settings.hand), str(exc))
             return None
@@ -115,12 +114,7 @@ class ZenohHandLink:
             return self._gone_since is None
 
     def wait_physics(self, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.physics_alive():
-                return True
-            time.sleep(0.05)
-        return self.physics_alive()
+        return self._physics_up.wait(timeout_s)
 
 
 def turn_reply(result) -> TurnReply:
@@ -173,8 +167,7 @@ class Controller:
     def handle(self, query: zenoh.Query) -> None:
         """Runs in the queryable loop: refuse if busy, else run the turn in a worker."""
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            request = TurnRequest.parse(payload)
+            request = TurnRequest.parse(query_payload(query))
         except RequestError as exc:
             reply_error(query, str(exc), exc.field)
             query.drop()
@@ -206,7 +199,7 @@ class Controller:
         if not self.link.wait_physics(self.settings.physics_timeout_s):
             raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
         entry = self.cache.get(request.manifold_name)
-        self.link.flush()
+        self.link.start_turn()
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
@@ -214,7 +207,6 @@ class Controller:
         runner = TurnRunner(self.link, self.settings, stop=self.stopping)
         log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
                  request.cycles, request.speed)  # fmt: skip
-        self.link.skipped = 0
         result = runner.run(
             entry.manifold,
             name=entry.name,
@@ -241,21 +233,19 @@ def main() -> int:
     settings = load_or_fail(ControllerSettings)
     bus = load_or_fail(BusSettings)
     load_or_fail(StoreClientSettings)
-    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
-        controller = Controller(session, settings)
-        turns = session.declare_queryable(
-            keys.controller_turn(settings.hand), zenoh.handlers.FifoChannel(16)
-        )
-        token = declare_alive(session, "controller", bus.instance)
-        log.info("controller for hand %s ready", settings.hand)
-        while not stop.is_set():
-            query = turns.try_recv()
-            if query is None:
-                stop.wait(0.01)
-                continue
-            controller.handle(query)
-        controller.shutdown()  # before the session closes under the worker
-        token.undeclare()
+    with shutdown_on_signals() as stop:
+        with open_session_or_fail(bus) as session:
+            controller = Controller(session, settings)
+            turns = session.declare_queryable(
+                keys.controller_turn(settings.hand), zenoh.handlers.FifoChannel(16)
+            )
+            receiver = receive_loop(turns, controller.handle, "controller-turn")
+            token = declare_alive(session, "controller", bus.instance)
+            log.info("controller for hand %s ready", settings.hand)
+            stop.wait()
+            controller.shutdown()  # before the session closes under the worker
+            token.undeclare()
+        receiver.join(timeout=2)  # the closed session ended its channel
     return 0
 
 

@@ -10,8 +10,9 @@ import json
 import sys
 
 from services.controller.settings import ControllerSettings
-from shared import keys
-from shared.bus import BusError, open_session, query
+from shared.bus import BusError, open_session
+from shared.controller_client import turn
+from shared.keys import DEFAULT_TASK
 from shared.messages import ResetRequest
 from shared.messages.controller import TurnReply, TurnRequest
 from shared.settings import BusSettings, load
@@ -24,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--radius", type=float, required=True, help="cap radius [cm] (physics only)"
     )
     parser.add_argument("--cycles", type=int, default=3, help="full turning cycles (default 3)")
-    parser.add_argument("--manifold", default="cap-turning", help="manifold name in the store")
+    parser.add_argument("--manifold", default=DEFAULT_TASK, help="manifold name in the store")
     parser.add_argument(
         "--method", default=None, help="use the manifold <manifold>-<method> (paper|structured)"
     )
@@ -32,16 +33,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--telemetry", action="store_true", help="write a per-sample CSV")
     parser.add_argument("--hand", default=None, help="hand id (default MM_CONTROLLER_HAND, rh)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-
-
-def turn(
-    session, hand: str, radius_cm: float, request: TurnRequest, settings: ControllerSettings
-) -> TurnReply:
-    query(session, keys.physics_reset(hand), ResetRequest(cap_radius_cm=radius_cm).encode())
-    # Grasp (a few seconds) plus the cycles, in sim time; physics may run slower than that.
-    budget = 30.0 + 3.0 * (request.cycles * settings.cycle_s / request.speed + 5.0)
-    raw = query(session, keys.controller_turn(hand), request.encode(), timeout_s=budget)
-    return TurnReply.decode(raw)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         with open_session(load(BusSettings)) as session:
-            reply = turn(session, hand, args.radius, request, settings)
+            reply = turn(
+                session, request, hand=hand, radius_cm=args.radius, cycle_s=settings.cycle_s
+            )
     except BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

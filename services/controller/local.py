@@ -13,8 +13,8 @@ from collections import deque
 
 import numpy as np
 
-from services.physics.sim import HandSim
 from shared import scene as sc
+from shared.sim import HandSim
 
 
 class LocalHandLink:

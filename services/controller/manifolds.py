@@ -13,13 +13,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from services.controller.grasp_phases import GraspPhases, find_grasp_phases
-from shared.manifold import Manifold
+from shared.errors import UnavailableError
+from shared.manifold import Manifold, ManifoldError
 from shared.store_client import StoreClient, StoreError, StoreNotFound, StoreUnavailable
 
 log = logging.getLogger("mm.controller")
 
 
-class ManifoldUnavailable(RuntimeError):
+class ManifoldUnavailable(UnavailableError):
     pass
 
 
@@ -30,15 +31,6 @@ class CachedManifold:
     manifold: Manifold
     phases: GraspPhases
     stale: bool = False
-
-
-def fetch(client: StoreClient, name: str) -> tuple[Manifold, int]:
-    """The latest version of ``name`` as a Manifold (conventions from its stored metrics)."""
-    detail = client.get(name, arrays=False)
-    version = int(detail["version"])
-    ukr = client.load_model(name, version)
-    manifold = Manifold.from_ukr_and_metrics(ukr, detail.get("metrics", {}), task=detail["task"])
-    return manifold, version
 
 
 class ManifoldCache:
@@ -61,7 +53,9 @@ class ManifoldCache:
             return cached
         try:
             with self._client_factory() as client:
-                manifold, version = fetch(client, name)
+                manifold, version = client.load_manifold(name)
+        except ManifoldError as exc:
+            raise ManifoldUnavailable(f"manifold {name!r} cannot be used: {exc}") from None
         except StoreNotFound:
             raise ManifoldUnavailable(f"the store has no manifold named {name!r}") from None
         except (StoreUnavailable, StoreError) as exc:

@@ -17,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from shared.hand_model import FINGERTIPS
+from shared.tasks.cap_turning import TURNED_DEG
 
 FINGERS = tuple(t for t in FINGERTIPS if t != "th")
 
@@ -202,7 +203,7 @@ class CycleResult:
 
     @property
     def turned(self) -> bool:
-        return self.degrees > 0.5
+        return self.degrees > TURNED_DEG
 
 
 def analyse_cycles(samples: list[Sample]) -> list[CycleResult]:

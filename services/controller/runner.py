@@ -35,13 +35,14 @@ from services.controller.policy import (
     rate_stats,
 )
 from services.controller.settings import ControllerSettings
+from shared.errors import OperationError
 from shared.hand_model import JOINT_NAMES
 from shared.messages import HandState
 
 log = logging.getLogger("mm.controller")
 
 
-class ControllerError(RuntimeError):
+class ControllerError(OperationError):
     """A turn that could not be carried out; the message says why."""
 
 

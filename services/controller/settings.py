@@ -7,20 +7,22 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
-from shared.keys import DEFAULT_HAND
+from shared import keys
+from shared.keys import DEFAULT_HAND, DEFAULT_TASK
 from shared.settings import MMSettings
+from shared.tasks.cap_turning import CYCLE_S
 
 
 class ControllerSettings(MMSettings):
     model_config = SettingsConfigDict(env_prefix="MM_CONTROLLER_")
 
-    hand: str = Field(default=DEFAULT_HAND, pattern=r"^[A-Za-z0-9_.\-]+$")
-    manifold: str = Field(default="cap-turning", description="default manifold name in the store")
+    hand: str = Field(default=DEFAULT_HAND, pattern=keys.CHUNK_PATTERN)
+    manifold: str = Field(default=DEFAULT_TASK, description="default manifold name in the store")
     rate_hz: float = Field(
         default=250.0, gt=0, le=2000, description="command rate [Hz of sim time]"
     )
     cycle_s: float = Field(
-        default=2.2, gt=0.2, le=60, description="sim seconds per manifold cycle at speed 1"
+        default=CYCLE_S, gt=0.2, le=60, description="sim seconds per manifold cycle at speed 1"
     )
     approach_s: float = Field(default=0.6, gt=0, le=10, description="move to the pre-grasp [s]")
     close_s: float = Field(default=1.8, gt=0, le=10, description="longest closing sweep [s]")

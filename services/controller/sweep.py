@@ -29,9 +29,10 @@ from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
 from services.controller.runner import ControllerError, TurnRunner
 from services.controller.settings import ControllerSettings
-from services.trainer.construction import METHODS, PaperConfig, build
+from shared.construction import METHODS, PaperConfig, build
 from shared.dataset import Dataset
 from shared.scene import SceneParams
+from shared.tasks.cap_turning import TURNED_DEG
 from shared.ukr import limit_blas_threads
 
 RADII = (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
@@ -56,7 +57,7 @@ class Row:
 
     @property
     def forward(self) -> bool:
-        return bool(self.degrees) and all(d > 0.5 for d in self.degrees)
+        return bool(self.degrees) and all(d > TURNED_DEG for d in self.degrees)
 
     @property
     def degrees_ok(self) -> bool:

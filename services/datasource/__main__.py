@@ -17,18 +17,19 @@ import time
 import zenoh
 
 from services.datasource import recorder as rec
-from services.datasource.physics_client import BusPhysics
 from services.datasource.settings import DatasourceSettings
 from shared import bus, keys
 from shared.dataset import DatasetError
-from shared.messages import RequestError
+from shared.errors import ShuttingDown
+from shared.messages import ENCODING_JSON, RequestError
 from shared.messages.demos import (
+    DemonstrationMessage,
     DemosDone,
-    DemoSequence,
     RadiusSummary,
     RecordReply,
     RecordRequest,
 )
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.datasource")
@@ -42,14 +43,14 @@ def handle_record(
 ) -> bytes:
     req = RecordRequest.parse(payload)
     t0 = time.perf_counter()
-    physics = BusPhysics(session, settings.hand, settings.step_timeout_s)
-    physics.check()
+    physics = PhysicsClient(session, settings.hand, settings.step_timeout_s)
+    physics.check_lockstep()
 
     def publish(r: rec.Recorded) -> None:
         if stop is not None and stop.is_set():
             raise ShuttingDown("the datasource is shutting down: recording abandoned")
         s = r.sequence
-        msg = DemoSequence.from_sequence(s)
+        msg = DemonstrationMessage.from_demonstration(s)
         bus.put_json(session, keys.demo(req.task, s.sequence_id), msg)
         log.info(
             "sequence %d (r=%.2f cm): %d postures, cap +%.1f deg",
@@ -97,45 +98,20 @@ def handle_record(
     return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
 
 
-class ShuttingDown(Exception):
-    """Raised between sequences once the service stops, so the query gets an error reply."""
+class Recorder:
+    """Answers record requests one at a time (``busy`` is held while one runs)."""
 
+    def __init__(self, session: zenoh.Session, settings: DatasourceSettings, stop: threading.Event):
+        self.session = session
+        self.settings = settings
+        self.stop = stop
+        self.busy = threading.Lock()
 
-def _serve(
-    session: zenoh.Session,
-    queryable: zenoh.Queryable,
-    settings: DatasourceSettings,
-    stop: threading.Event,
-) -> None:
-    while not stop.is_set():
-        try:
-            query = queryable.try_recv()
-        except zenoh.ZError:
-            return
-        if query is None:
-            time.sleep(0.01)
-            continue
-        with query:
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            try:
-                reply = handle_record(session, settings, payload, stop)
-            except RequestError as exc:
-                log.warning("record request refused: %s", exc)
-                bus.reply_error(query, str(exc), exc.field)
-                continue
-            except ShuttingDown as exc:
-                log.warning("%s", exc)
-                bus.reply_error(query, str(exc))
-                continue
-            except (bus.BusError, rec.RecordError) as exc:
-                log.error("recording failed: %s", exc)
-                bus.reply_error(query, str(exc))
-                continue
-            except Exception as exc:  # noqa: BLE001 - keep serving
-                log.exception("recording failed")
-                bus.reply_error(query, f"{type(exc).__name__}: {exc}")
-                continue
-            query.reply(query.key_expr, reply, encoding=zenoh.Encoding.APPLICATION_JSON)
+    def __call__(self, payload: bytes | None) -> bytes:
+        with self.busy:
+            if self.stop.is_set():
+                raise ShuttingDown("the datasource is shutting down")
+            return handle_record(self.session, self.settings, payload, self.stop)
 
 
 def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
@@ -149,10 +125,8 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
             queryable = session.declare_queryable(
                 keys.DATASOURCE_RECORD, zenoh.handlers.FifoChannel(16)
             )
-            worker = threading.Thread(
-                target=_serve, args=(session, queryable, settings, stop), daemon=True
-            )
-            worker.start()
+            recorder = Recorder(session, settings, stop)
+            receiver = bus.serve(queryable, recorder, ENCODING_JSON, "datasource-record")
             token = bus.declare_alive(session, "datasource", bus_settings.instance)
             log.info("datasource ready (physics hand %s)", settings.hand)
             print(f"datasource ready {keys.DATASOURCE_RECORD}", flush=True)
@@ -162,7 +136,9 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 token.undeclare()
                 # a recording ends at its next sequence (~2 s) and replies while the
                 # session is still open
-                worker.join(timeout=10)
+                if recorder.busy.acquire(timeout=10):
+                    recorder.busy.release()
+        receiver.join(timeout=2)  # the closed session ended its channel
     log.info("datasource stopped")
     return 0
 

@@ -16,25 +16,28 @@ import time
 
 from services.datasource import glove
 from services.datasource import recorder as rec
-from services.datasource.physics_client import BusPhysics
 from services.datasource.settings import DatasourceSettings
 from shared import bus
 from shared.dataset import Dataset, DatasetError
-from shared.messages.demos import DEFAULT_RADII_CM, RADIUS_RANGE_CM
+from shared.messages import RequestError
+from shared.messages.demos import RecordRequest
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, load
+from shared.tasks.cap_turning import DEFAULT_RADII_CM, DEMONSTRATOR_RADIUS_RANGE_CM
 
 HELP = "record cap-turning demonstrations (scripted or from a glove log) into a dataset file"
 log = logging.getLogger("mm.datasource")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    lo, hi = DEMONSTRATOR_RADIUS_RANGE_CM
     parser.add_argument(
         "--radii",
         type=float,
         nargs="+",
         default=list(DEFAULT_RADII_CM),
         metavar="CM",
-        help=f"cap radii [cm], {RADIUS_RANGE_CM[0]}-{RADIUS_RANGE_CM[1]} (default: 1.5 2.0 2.5 3.0 3.5)",
+        help=f"cap radii [cm], {lo}-{hi} (default: {' '.join(map(str, DEFAULT_RADII_CM))})",
     )
     parser.add_argument("--sequences", type=int, default=5, help="sequences per radius (5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every variation (0)")
@@ -54,16 +57,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="dataset file to write (.npz)")
 
 
+_OPTION = {"radii_cm": "--radii", "sequences": "--sequences", "seed": "--seed"}
+
+
 def _validate(args: argparse.Namespace) -> str | None:
-    lo, hi = RADIUS_RANGE_CM
-    radii = [args.radius] if args.from_glove else args.radii
-    for r in radii:
-        if not lo <= r <= hi:
-            return f"radius {r} cm is outside the supported range {lo}-{hi} cm"
-    if args.sequences < 1 or args.sequences > 50:
-        return "--sequences must be within 1-50"
-    if args.seed < 0:
-        return "--seed must be non-negative"
+    # The datasource's own request schema holds the limits (what the service would refuse).
+    try:
+        RecordRequest.build(
+            radii_cm=[args.radius] if args.from_glove else args.radii,
+            sequences=args.sequences,
+            seed=args.seed,
+        )
+    except RequestError as exc:
+        top = (exc.field or "").split(".")[0]
+        option = "--radius" if args.from_glove and top == "radii_cm" else _OPTION.get(top, top)
+        return f"{option}: {str(exc).split(': ', 1)[-1]}"
     if args.from_glove and not args.calibration:
         return "--from-glove needs --calibration FILE"
     if args.calibration and not args.from_glove:
@@ -91,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         with bus.open_session(load(BusSettings)) as session:
-            physics = BusPhysics(session, settings.hand, settings.step_timeout_s)
-            physics.check()
+            physics = PhysicsClient(session, settings.hand, settings.step_timeout_s)
+            physics.check_lockstep()
             if calibration is not None:
                 dataset = _replay(physics, logs, calibration, args)
                 rows = dataset.summary()
@@ -133,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _replay(
-    physics: BusPhysics,
+    physics: PhysicsClient,
     logs: list[glove.GloveLog],
     calibration: glove.Calibration,
     args: argparse.Namespace,

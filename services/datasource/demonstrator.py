@@ -22,14 +22,15 @@ import numpy as np
 
 from shared import hand_model as hm
 from shared.capturn import CapTurnCycle
+from shared.tasks.cap_turning import DEMONSTRATOR_VERSION
 
-DEMONSTRATOR_VERSION = "scripted-1"
+__all__ = ["CONTROL_RATE_HZ", "DEMONSTRATOR_VERSION", "LEAD_IN_S", "ScriptedDemo", "demonstration"]
 CONTROL_RATE_HZ = 250.0
 LEAD_IN_S = 0.6  # from the reset posture to the cycle start (not recorded)
 
 
 @dataclass(frozen=True)
-class Demonstration:
+class ScriptedDemo:
     """Targets for one demonstration.
 
     Attributes:
@@ -57,7 +58,7 @@ def demonstration(
     start_posture: np.ndarray,
     rate_hz: float = CONTROL_RATE_HZ,
     variation: float = 1.0,
-) -> Demonstration:
+) -> ScriptedDemo:
     """One seeded, human-like demonstration cycle for a cap radius.
 
     Args:
@@ -99,7 +100,7 @@ def demonstration(
     s = np.linspace(0.0, 1.0, m)[:, None]
     ease = s * s * (3 - 2 * s)
     lead_in = (1 - ease) * np.asarray(start_posture)[None, :] + ease * targets[0][None, :]
-    return Demonstration(cycle=cycle, lead_in=lead_in, targets=targets, rate_hz=rate_hz, seed=seed)
+    return ScriptedDemo(cycle=cycle, lead_in=lead_in, targets=targets, rate_hz=rate_hz, seed=seed)
 
 
 def _tremor(rng: np.random.Generator, n: int, rate_hz: float, rms: float) -> np.ndarray:

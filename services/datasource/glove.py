@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from shared import hand_model as hm
+from shared.errors import InputError
 
 SENSOR_NAMES: tuple[str, ...] = (
     "THUMB_ROT", "THUMB_MCP", "THUMB_IP", "THUMB_ABD",
@@ -48,7 +49,7 @@ N_SENSORS = len(SENSOR_NAMES)
 CALIBRATION_FORMAT = "mm-glove-calibration"
 
 
-class GloveError(ValueError):
+class GloveError(InputError):
     """A malformed glove log or calibration; the message names the file, line or field."""
 
 

@@ -10,18 +10,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.physics.sim import HandSim
 from shared import scene as sc
-from shared.messages import HandState
+from shared.messages import HandState, ResetRequest
+from shared.sim import HandSim
 
 
 class LocalPhysics:
     def __init__(self) -> None:
         self.sim: HandSim | None = None
 
-    def reset(self, cap_radius_cm: float, seed: int | None) -> dict:
-        self.sim = HandSim(sc.SceneParams(cap_radius_cm=cap_radius_cm, seed=seed))
-        return {}
+    def reset(self, request: ResetRequest) -> None:
+        self.sim = HandSim(
+            sc.SceneParams.from_request(request),
+            None if request.q is None else np.asarray(request.q),
+        )
 
     def step(self, targets: np.ndarray, n_steps: int) -> list[HandState]:
         if self.sim is None:

@@ -19,8 +19,10 @@ from typing import Protocol
 import numpy as np
 
 from services.datasource import demonstrator as demo
-from shared.dataset import Dataset, Sequence
-from shared.messages import HandState
+from shared.dataset import Dataset, Demonstration
+from shared.errors import OperationError
+from shared.keys import DEFAULT_TASK
+from shared.messages import HandState, ResetRequest
 
 log = logging.getLogger("mm.datasource")
 
@@ -29,14 +31,14 @@ SAMPLES_RANGE = (30, 45)  # postures per sequence, as in the paper
 CHUNK = 500  # targets per step request
 
 
-class RecordError(RuntimeError):
+class RecordError(OperationError):
     """A recording that could not be completed (the message says why)."""
 
 
 class Physics(Protocol):
     """What the recorder needs from the physics service."""
 
-    def reset(self, cap_radius_cm: float, seed: int | None) -> dict: ...
+    def reset(self, request: ResetRequest) -> object: ...
 
     def step(self, targets: np.ndarray, n_steps: int) -> list[HandState]: ...
 
@@ -71,7 +73,7 @@ class Attempt:
 
 @dataclass
 class Recorded:
-    sequence: Sequence
+    sequence: Demonstration
     attempts: list[Attempt] = field(default_factory=list)
     seconds: float = 0.0
 
@@ -91,7 +93,7 @@ def record_scripted(
     n_samples = int(rng.integers(SAMPLES_RANGE[0], SAMPLES_RANGE[1] + 1))
     for attempt in range(max_attempts):
         sub_seed = int(np.random.default_rng([seed, sequence_id, attempt]).integers(2**31))
-        physics.reset(radius_cm, sub_seed)
+        physics.reset(ResetRequest(cap_radius_cm=radius_cm, seed=sub_seed))
         start = np.asarray(physics.step(np.empty((0, 24)), 1)[-1].q)
         d = demo.demonstration(radius_cm, sub_seed, start)
         run_targets(physics, d.lead_in)
@@ -101,7 +103,7 @@ def record_scripted(
         ok = turned >= min_turn_deg
         attempts.append(Attempt(sub_seed, turned, ok))
         if ok:
-            seq = Sequence(
+            seq = Demonstration(
                 sequence_id=sequence_id,
                 radius_cm=float(radius_cm),
                 postures=q,
@@ -133,7 +135,7 @@ def record_dataset(
     min_turn_deg: float = 3.0,
     max_attempts: int = 6,
     on_sequence: Callable[[Recorded], None] | None = None,
-    task: str = "cap-turning",
+    task: str = DEFAULT_TASK,
 ) -> tuple[Dataset, list[Recorded]]:
     """``sequences`` demonstrations per radius; ids run 0.. in radius order."""
     recorded: list[Recorded] = []
@@ -163,19 +165,19 @@ def replay_targets(
     n_samples: int | None = None,
     source: str = "glove",
     seed: int = 0,
-) -> Sequence:
+) -> Demonstration:
     """Drive the physics with given (n, 24) targets at 250 Hz and record the corrected postures.
 
     Used by the glove-log replay; the cap angle gained is recorded, not checked.
     """
-    physics.reset(radius_cm, None)
+    physics.reset(ResetRequest(cap_radius_cm=radius_cm))
     start = np.asarray(physics.step(np.empty((0, 24)), 1)[-1].q)
     m = max(2, round(demo.LEAD_IN_S * demo.CONTROL_RATE_HZ))
     s = np.linspace(0.0, 1.0, m)[:, None]
     run_targets(physics, (1 - s) * start[None, :] + s * targets[0][None, :])
     states = run_targets(physics, targets)
     q, t, cap = sample_states(states, n_samples or len(states))
-    return Sequence(
+    return Demonstration(
         sequence_id=sequence_id,
         radius_cm=float(radius_cm),
         postures=q,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from shared import keys
 from shared.settings import MMSettings
 
 
@@ -15,7 +16,7 @@ class DatasourceSettings(MMSettings):
 
     hand: str = Field(
         default="rh",
-        pattern=r"^[A-Za-z0-9_.\-]+$",
+        pattern=keys.CHUNK_PATTERN,
         description="physics hand id to drive (run that physics service with MM_PHYSICS_CLOCK=lockstep)",
     )
     min_turn_deg: float = Field(

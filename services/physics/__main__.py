@@ -1,4 +1,4 @@
-"""``python -m services.physics``: the physics service's Zenoh wiring (logic in ``sim``).
+"""``python -m services.physics``: the physics service's Zenoh wiring (logic in ``core``).
 
 Reads ``MM_PHYSICS_*`` and ``MM_BUS_*``, opens a client session, subscribes the
 hand target (the newest good target wins), serves reset / info /
@@ -24,52 +24,20 @@ from collections.abc import Callable  # noqa: E402
 
 import zenoh  # noqa: E402
 
+from services.physics.core import PhysicsCore  # noqa: E402
 from services.physics.settings import PhysicsSettings  # noqa: E402
-from services.physics.sim import PhysicsCore  # noqa: E402
 from shared import keys  # noqa: E402
 from shared.bus import (  # noqa: E402
     declare_alive,
     json_publisher,
     open_session_or_fail,
-    reply_error,
+    serve,
     shutdown_on_signals,
 )
-from shared.messages import ENCODING_JSON, ENCODING_PNG, RequestError  # noqa: E402
+from shared.messages import ENCODING_JSON, ENCODING_PNG  # noqa: E402
 from shared.settings import BusSettings, load_or_fail  # noqa: E402
 
 log = logging.getLogger("mm.physics")
-
-
-def _serve(
-    queryable: zenoh.Queryable,
-    handler: Callable[[bytes | None], bytes],
-    encoding: str,
-    name: str,
-    finally_: Callable[[], None] | None = None,
-) -> None:
-    """Answer queries one at a time until the session closes."""
-    try:
-        while True:
-            try:
-                query = queryable.recv()
-            except zenoh.ZError:
-                return  # channel closed: the session is shutting down
-            with query:
-                payload = query.payload.to_bytes() if query.payload is not None else None
-                try:
-                    reply = handler(payload)
-                except RequestError as exc:
-                    log.warning("%s request refused: %s", name, exc)
-                    reply_error(query, str(exc), exc.field)
-                    continue
-                except Exception as exc:  # noqa: BLE001 - never let a request kill the loop
-                    log.exception("%s request failed", name)
-                    reply_error(query, f"{type(exc).__name__}: {exc}")
-                    continue
-                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(encoding))
-    finally:
-        if finally_ is not None:
-            finally_()
 
 
 def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> int:
@@ -97,20 +65,18 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                 "step": (core.handle_step, ENCODING_JSON),
                 "render": (core.handle_render, ENCODING_PNG),
             }
-            threads = []
-            for op, (handler, encoding) in handlers.items():
-                queryable = session.declare_queryable(
-                    keys.physics(hand, op), zenoh.handlers.FifoChannel(64)
+            threads = [
+                serve(
+                    session.declare_queryable(
+                        keys.physics(hand, op), zenoh.handlers.FifoChannel(64)
+                    ),
+                    handler,
+                    encoding,
+                    f"physics-{op}",
+                    on_exit=core.close_renderer if op == "render" else None,
                 )
-                done = core.close_renderer if op == "render" else None
-                t = threading.Thread(
-                    target=_serve,
-                    args=(queryable, handler, encoding, op, done),
-                    name=f"physics-{op}",
-                    daemon=True,
-                )
-                t.start()
-                threads.append(t)
+                for op, (handler, encoding) in handlers.items()
+            ]
 
             token = declare_alive(session, "physics", bus.instance)
             core._event("ready", f"physics {hand} ready ({settings.clock} clock)")

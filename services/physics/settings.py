@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from shared import keys
 from shared.settings import MMSettings
 
 
@@ -15,7 +16,9 @@ class PhysicsSettings(MMSettings):
 
     model_config = SettingsConfigDict(env_prefix="MM_PHYSICS_")
 
-    hand: str = Field(default="rh", pattern=r"^[A-Za-z0-9_.\-]+$", description="hand id in keys")
+    hand: str = Field(
+        default=keys.DEFAULT_HAND, pattern=keys.CHUNK_PATTERN, description="hand id in keys"
+    )
     clock: Literal["realtime", "lockstep"] = Field(
         default="realtime",
         description="realtime: paced to the wall clock times `speed`; "
@@ -36,5 +39,3 @@ class PhysicsSettings(MMSettings):
     max_lag_s: float = Field(
         default=0.1, gt=0.0, description="falling this far behind counts an overrun [wall s]"
     )
-    render_width: int = Field(default=640, ge=16, le=1280)
-    render_height: int = Field(default=480, ge=16, le=960)

@@ -113,8 +113,8 @@ def _install_error_handlers(app: FastAPI) -> None:
         ]
         return JSONResponse({"detail": detail}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
 
-    @app.exception_handler(compute.InputError)
-    async def input_error(_request: Request, exc: compute.InputError) -> JSONResponse:
+    @app.exception_handler(compute.InvalidRequest)
+    async def input_error(_request: Request, exc: compute.InvalidRequest) -> JSONResponse:
         detail = [{"type": "value_error", "loc": list(exc.loc), "msg": str(exc)}]
         return JSONResponse({"detail": detail}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
 

@@ -1,7 +1,7 @@
 """Manifold computations the store answers: rebuild, evaluate, project, sweep.
 
 No FastAPI here: functions take numpy arrays and the stored rows and raise
-:class:`InputError` (-> 422) or :class:`Unsupported` (-> 409) with a short reason.
+:class:`InvalidRequest` (-> 422) or :class:`Unsupported` (-> 409) with a short reason.
 
 Latent conventions (docs/store.md): dim 0 is time (the phase of the movement,
 periodic when the model says so), dim 1 is the cap radius in cm.
@@ -17,18 +17,20 @@ from typing import Any
 
 import numpy as np
 
+from shared.errors import InputError, ManifoldsError
+
 ARRAY_KEYS = ("X", "Y", "sequence_ids")  # stored apart (latent/postures blobs, JSON ids)
 
 
-class InputError(ValueError):
+class InvalidRequest(InputError):
     """The request does not fit the manifold (shape, dimension, range); -> 422."""
 
     def __init__(self, message: str, loc: tuple[str | int, ...] = ("body",)):
-        super().__init__(message)
+        super().__init__(message, ".".join(str(p) for p in loc))
         self.loc = loc
 
 
-class Unsupported(RuntimeError):
+class Unsupported(ManifoldsError):
     """The operation does not apply to this manifold (e.g. a trajectory of a 3-D latent space)."""
 
 
@@ -47,7 +49,7 @@ class Loaded:
 
 
 def load_document(doc: dict[str, Any]) -> Loaded:
-    """UKR (and Manifold when 2-D) from a model document; InputError if it is not valid."""
+    """UKR (and Manifold when 2-D) from a model document; InvalidRequest if it is not valid."""
     # A 2-D document is a Manifold (time, radius): its params may carry manifold.* keys.
     try:
         if doc.get("n_components") == 2:
@@ -57,7 +59,7 @@ def load_document(doc: dict[str, Any]) -> Loaded:
             return Loaded(ukr=manifold.ukr, manifold=manifold)
         return Loaded(ukr=ukr_class().from_dict(doc), manifold=None)
     except (ValueError, TypeError, KeyError) as exc:
-        raise InputError(f"model: {exc}", loc=("body", "model")) from None
+        raise InvalidRequest(f"model: {exc}", loc=("body", "model")) from None
 
 
 # --- uploading -------------------------------------------------------------------
@@ -75,25 +77,25 @@ def parse_model_document(doc: dict[str, Any], *, max_samples: int) -> ParsedMode
     """Rebuild the model from its document (so that only usable models are stored)."""
     for key, what in (("X", "latent point"), ("Y", "posture")):
         if len({len(row) for row in doc[key]}) != 1:
-            raise InputError(f"model.{key}: every {what} must have the same dimension")
+            raise InvalidRequest(f"model.{key}: every {what} must have the same dimension")
     X = np.asarray(doc["X"], dtype=np.float64)
     Y = np.asarray(doc["Y"], dtype=np.float64)
     if X.shape[0] != Y.shape[0]:
-        raise InputError(
+        raise InvalidRequest(
             f"model.X has {X.shape[0]} points but model.Y has {Y.shape[0]}: they must match"
         )
     if X.shape[0] > max_samples:
-        raise InputError(f"model has {X.shape[0]} samples; this store accepts {max_samples}")
+        raise InvalidRequest(f"model has {X.shape[0]} samples; this store accepts {max_samples}")
     seq = doc.get("sequence_ids")
     if seq is not None and len(seq) != X.shape[0]:
-        raise InputError(
+        raise InvalidRequest(
             f"model.sequence_ids has {len(seq)} entries but there are {X.shape[0]} samples"
         )
     loaded = load_document(doc)
     latent = np.asarray(loaded.ukr.X_, dtype=np.float64)
     postures = np.asarray(loaded.ukr.Y_, dtype=np.float64)
     if not (np.all(np.isfinite(latent)) and np.all(np.isfinite(postures))):
-        raise InputError("model: latent points and postures must be finite")
+        raise InvalidRequest("model: latent points and postures must be finite")
     fitted_seq = getattr(loaded.ukr, "sequence_ids_", None)
     sequence_ids = None if fitted_seq is None else [int(s) for s in np.asarray(fitted_seq)]
     meta = {k: v for k, v in doc.items() if k not in (*ARRAY_KEYS, "params")}
@@ -107,21 +109,26 @@ def parse_model_document(doc: dict[str, Any], *, max_samples: int) -> ParsedMode
     )
 
 
-def rebuild(
+def document(
     *,
     meta: Mapping[str, Any],
     hyperparams: Mapping[str, Any],
     latent: np.ndarray,
     postures: np.ndarray,
     sequence_ids: list[int] | None,
-) -> Loaded:
-    """The fitted model from what the store keeps of a version."""
+) -> dict[str, Any]:
+    """The model document as uploaded, from what the store keeps of a version."""
     doc = dict(meta)
     doc["params"] = dict(hyperparams)
     doc["X"] = latent.tolist()
     doc["Y"] = postures.tolist()
     doc["sequence_ids"] = list(sequence_ids) if sequence_ids else None
-    return load_document(doc)
+    return doc
+
+
+def rebuild(**stored: Any) -> Loaded:
+    """The fitted model from what the store keeps of a version (see :func:`document`)."""
+    return load_document(document(**stored))
 
 
 # --- model facts -----------------------------------------------------------------------
@@ -156,7 +163,7 @@ def radius_range(loaded: Loaded) -> tuple[float, float] | None:
 # --- evaluate / project / trajectory -------------------------------------------------------
 def _finite_or_fail(arr: np.ndarray, what: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
-        raise InputError(f"{what} is not finite there (points too far outside the manifold?)")
+        raise InvalidRequest(f"{what} is not finite there (points too far outside the manifold?)")
     return arr
 
 
@@ -182,7 +189,7 @@ def project(loaded: Loaded, postures: list[list[float]]) -> tuple[np.ndarray, np
 def _matrix(rows: list[list[float]], width: int, field: str, what: str) -> np.ndarray:
     for i, row in enumerate(rows):
         if len(row) != width:
-            raise InputError(
+            raise InvalidRequest(
                 f"{field}[{i}] has {len(row)} values; this manifold's {what} is {width}",
                 loc=("body", field, i),
             )
@@ -205,11 +212,11 @@ def trajectory(loaded: Loaded, *, radius: float | None, steps: int) -> Sweep:
     q = latent_dim(ukr)
     if manifold is not None:
         if radius is None:
-            raise InputError("radius is required: latent dim 1 is the cap radius [cm]",
+            raise InvalidRequest("radius is required: latent dim 1 is the cap radius [cm]",
                              loc=("query", "radius"))  # fmt: skip
         lo, hi = manifold.radius_range
         if not (lo - 1e-9 <= radius <= hi + 1e-9):
-            raise InputError(
+            raise InvalidRequest(
                 f"radius {radius} cm is outside the manifold's radii [{lo:.4g}, {hi:.4g}] cm",
                 loc=("query", "radius"),
             )
@@ -217,7 +224,7 @@ def trajectory(loaded: Loaded, *, radius: float | None, steps: int) -> Sweep:
         latent = manifold.to_latent(phase, radius)
     elif q == 1:
         if radius is not None:
-            raise InputError("this manifold has a 1-D latent space (time only): omit radius",
+            raise InvalidRequest("this manifold has a 1-D latent space (time only): omit radius",
                              loc=("query", "radius"))  # fmt: skip
         lo, hi = latent_extent(ukr)
         period = time_period(ukr)

@@ -20,6 +20,7 @@ from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from services.store.models import Manifold, ManifoldVersion, VersionArray, utcnow
+from shared.errors import OperationError
 
 log = logging.getLogger("mm.store.crud")
 
@@ -27,7 +28,7 @@ ARRAY_DTYPE = np.dtype("<f8")
 ROLES = ("latent", "postures")
 
 
-class CorruptArrayError(RuntimeError):
+class CorruptArrayError(OperationError):
     """A stored array does not match its checksum (or its recorded shape)."""
 
 

@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 
 from services.store import compute
+from shared.errors import UnavailableError
 from shared.hand_model import N_JOINTS
 
 CELL_W, CELL_H = 200, 150
 
 
-class FigureUnavailable(RuntimeError):
+class FigureUnavailable(UnavailableError):
     """The figure cannot be produced on this machine (renderer missing or failing)."""
 
 

@@ -12,13 +12,14 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict
 
+from shared import keys
 from shared.keys import DEFAULT_TASK
 from shared.messages import FiniteFloat
+from shared.messages.trainer import METHODS
 
 # Names become Zenoh key chunks (``mm/store/manifolds/<name>``) and URL path
 # segments: a letter or digit first, then letters, digits, ``_ . -``.
-NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
-Name = Annotated[str, Field(pattern=NAME_PATTERN, min_length=1, max_length=64)]
+Name = Annotated[str, Field(pattern=keys.MANIFOLD_NAME_PATTERN, min_length=1, max_length=64)]
 
 MAX_SAMPLES = 100_000
 MAX_LATENT_DIM = 8
@@ -56,17 +57,49 @@ class StrictModel(BaseModel):
 
 
 # --- the model document (shared.ukr.UKR.to_dict()) -----------------------------------
+LatentDim = Annotated[StrictInt, Field(ge=0, lt=MAX_LATENT_DIM)]
+
+
+class TimeAxis(StrictModel):
+    """Latent time: ``latent = origin + span * phase``; periodic with period ``span``."""
+
+    dim: LatentDim
+    periodic: bool = False
+    origin: Value
+    span: Positive
+
+
+class ParameterAxis(StrictModel):
+    """A task parameter on a latent dim: piecewise-linear ``knots`` -> ``latent_knots``."""
+
+    name: MetricName = Field(examples=["radius_cm"])
+    dim: LatentDim
+    knots: Annotated[list[Value], Field(min_length=2, max_length=256)]
+    latent_knots: Annotated[list[Value], Field(min_length=2, max_length=256)]
+
+
+class ManifoldConventions(StrictModel):
+    """What the latent dims of a Manipulation Manifold mean (``Manifold.conventions()``)."""
+
+    version: Annotated[StrictInt, Field(ge=1, le=2)]
+    method: Name
+    task: Name
+    time: TimeAxis
+    parameters: Annotated[list[ParameterAxis], Field(min_length=1, max_length=MAX_LATENT_DIM)]
+    extra: Annotated[dict[MetricName, Scalar], Field(max_length=64)] = Field(default_factory=dict)
+
+
 class ModelDocument(StrictModel):
     """A fitted UKR as ``UKR.to_dict()`` / ``Manifold.to_dict()`` write it (docs/ukr.md).
 
-    ``params`` are the UKR's hyper-parameters plus, for a Manifold, its ``manifold.*``
-    conventions (time and radius maps).
+    A Manifold's document adds ``manifold``: its conventions (time and parameter maps),
+    kept as uploaded and returned unchanged by ``GET /manifolds/{name}/document``.
     """
 
     format: Literal["mm-ukr"]
     format_version: Literal[1]
     params: Annotated[dict[MetricName, ParamValue], Field(max_length=128)] = Field(
-        description="hyper-parameters (UKR constructor arguments and manifold.* conventions)"
+        description="hyper-parameters (the UKR constructor arguments)"
     )
     n_features_in: Annotated[StrictInt, Field(ge=1, le=MAX_POSTURE_DIM)]
     n_components: Annotated[StrictInt, Field(ge=1, le=MAX_LATENT_DIM)]
@@ -86,13 +119,16 @@ class ModelDocument(StrictModel):
         description="demonstration sequence of each sample (n,), or null"
     )
     objective_history: Annotated[list[FiniteFloat], Field(max_length=MAX_SAMPLES)]
+    manifold: ManifoldConventions | None = Field(
+        default=None, description="a Manipulation Manifold's conventions (absent for a plain UKR)"
+    )
 
 
 # --- manifolds -------------------------------------------------------------------
 class ManifoldCreate(StrictModel):
     name: Name
     task: Name = DEFAULT_TASK
-    method: Name = Field(default="paper", examples=["paper", "structured"])
+    method: Name = Field(default=METHODS[0], examples=list(METHODS))
     model: ModelDocument
     metrics: Annotated[dict[MetricName, Value], Field(max_length=MAX_METRICS)] = Field(
         default_factory=dict,

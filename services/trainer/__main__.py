@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import queue
 import sys
@@ -29,37 +28,28 @@ from shared import keys
 from shared.bus import (
     DropCounter,
     declare_alive,
+    decode_or_drop,
     open_session_or_fail,
     put_json,
+    query_payload,
+    receive_loop,
     reply_error,
     reply_json,
     shutdown_on_signals,
 )
-from shared.dataset import Dataset, DatasetError
-from shared.dataset import Sequence as DemoSeq
-from shared.messages import MessageError
-from shared.messages.trainer import DemoSequence, TrainProgress, TrainRequest
+from shared.dataset import Dataset, DatasetError, Demonstration
+from shared.errors import ShuttingDown
+from shared.messages import RequestError
+from shared.messages.demos import DemosDone
+from shared.messages.trainer import DemonstrationMessage, TrainProgress, TrainRequest
 from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.trainer")
 
 
-def decode_request(payload: bytes) -> TrainRequest:
-    """TrainRequest from JSON; ``ValueError(message, field)`` naming the bad field."""
-    try:
-        return TrainRequest.model_validate_json(payload)
-    except ValidationError as exc:
-        err = exc.errors(include_url=False, include_input=False)[0]
-        loc = err.get("loc") or ()
-        field = str(loc[0]) if loc else None
-        raise ValueError(
-            f"invalid TrainRequest: {field or '<body>'}: {err.get('msg')}", field
-        ) from None
-
-
-def decode_demo(payload: bytes) -> DemoSeq:
-    """A demonstration message -> :class:`shared.dataset.Sequence` (raises on bad input)."""
-    return DemoSequence.decode(payload).to_sequence()
+def decode_demo(payload: bytes) -> Demonstration:
+    """A demonstration message -> :class:`shared.dataset.Demonstration` (raises on bad input)."""
+    return DemonstrationMessage.decode(payload).to_demonstration()
 
 
 class Demos:
@@ -68,16 +58,16 @@ class Demos:
     def __init__(self, limit: int):
         self.limit = limit
         self._lock = threading.Lock()
-        self._by_task: dict[str, dict[int, DemoSeq]] = {}
+        self._by_task: dict[str, dict[int, Demonstration]] = {}
 
-    def add(self, task: str, seq: DemoSeq) -> None:
+    def add(self, task: str, seq: Demonstration) -> None:
         with self._lock:
             demos = self._by_task.setdefault(task, {})
             demos[seq.sequence_id] = seq
             while len(demos) > self.limit:
                 demos.pop(next(iter(demos)))
 
-    def get(self, task: str) -> list[DemoSeq]:
+    def get(self, task: str) -> list[Demonstration]:
         with self._lock:
             return [s for _, s in sorted(self._by_task.get(task, {}).items())]
 
@@ -139,20 +129,20 @@ class Worker(threading.Thread):
 
         def progress(stage: str, fraction: float, message: str) -> None:
             if self.stopping.is_set():
-                raise _Shutdown
+                raise ShuttingDown("the trainer is shutting down: job abandoned")
             throttled(stage, fraction, message)
 
         try:
             if request.dataset is not None:
                 progress("load", 0.0, f"loading {request.dataset}")
                 try:
-                    sequences: Dataset | list[DemoSeq] = Dataset.load(request.dataset)
+                    sequences: Dataset | list[Demonstration] = Dataset.load(request.dataset)
                 except DatasetError as exc:
-                    raise _RequestError(str(exc), "dataset") from None
+                    raise RequestError(str(exc), "dataset") from None
             else:
                 sequences = self.demos.get(request.task)
                 if not sequences:
-                    raise _RequestError(
+                    raise RequestError(
                         f"no dataset given and no demonstrations collected for task "
                         f"{request.task!r} (on {keys.DEMOS_ALL})",
                         "dataset",
@@ -171,12 +161,12 @@ class Worker(threading.Thread):
                 blas_threads=self.settings.blas_threads,
                 min_per_radius=self.settings.min_sequences_per_radius,
             )
-        except _Shutdown:
+        except ShuttingDown:
             log.warning("job %s abandoned: shutting down", job)
             publish("failed", 1.0, "the trainer is shutting down")
             reply_error(query, "the trainer is shutting down: job abandoned")
             return
-        except _RequestError as exc:
+        except RequestError as exc:
             publish("failed", 1.0, str(exc))
             reply_error(query, str(exc), exc.field)
             return
@@ -191,16 +181,6 @@ class Worker(threading.Thread):
             "job %s done: %s v%s (%s)",
             job, result.reply.name, result.reply.version, request.method,
         )  # fmt: skip
-
-
-class _Shutdown(BaseException):
-    """Raised from the progress callback once the service stops (passes `except Exception`)."""
-
-
-class _RequestError(ValueError):
-    def __init__(self, message: str, field: str | None):
-        super().__init__(message)
-        self.field = field
 
 
 def _demo_task(key: str) -> tuple[str, str] | None:
@@ -220,32 +200,28 @@ def main() -> int:
     bus = load_or_fail(BusSettings)
     drops = DropCounter(log)
     demos = Demos(settings.max_demos)
-    with shutdown_on_signals() as stop, open_session_or_fail(bus) as session:
-        worker = Worker(session, settings, demos)
-        worker.start()
-        sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(1024))
-        queryable = session.declare_queryable(keys.TRAINER_TRAIN, zenoh.handlers.FifoChannel(64))
-        token = declare_alive(session, "trainer", bus.instance)
-        log.info(
-            "trainer ready (instance %s, upload %s, store %s)",
-            bus.instance, "on" if settings.upload else "off", _store_url(),
-        )  # fmt: skip
-        while not stop.is_set():
-            busy = False
-            sample = sub.try_recv()
-            if sample is not None:
-                busy = True
-                _on_demo(sample, demos, drops)
-            query = queryable.try_recv()
-            if query is not None:
-                busy = True
-                _on_query(query, worker)
-            if not busy:
-                stop.wait(0.01)
-        token.undeclare()
-        worker.shutdown()
-        queryable.undeclare()
-        sub.undeclare()
+    with shutdown_on_signals() as stop:
+        with open_session_or_fail(bus) as session:
+            worker = Worker(session, settings, demos)
+            worker.start()
+            sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(1024))
+            queryable = session.declare_queryable(
+                keys.TRAINER_TRAIN, zenoh.handlers.FifoChannel(64)
+            )
+            receivers = [
+                receive_loop(sub, lambda sample: _on_demo(sample, demos, drops), "trainer-demos"),
+                receive_loop(queryable, lambda query: _on_query(query, worker), "trainer-train"),
+            ]
+            token = declare_alive(session, "trainer", bus.instance)
+            log.info(
+                "trainer ready (instance %s, upload %s, store %s)",
+                bus.instance, "on" if settings.upload else "off", _store_url(),
+            )  # fmt: skip
+            stop.wait()
+            token.undeclare()
+            worker.shutdown()  # error replies to the running and queued jobs, session still open
+        for thread in receivers:  # the closed session ended their channels
+            thread.join(timeout=2)
     log.info("trainer stopped (%d bad messages dropped)", drops.total)
     return 0
 
@@ -268,16 +244,15 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
     task, last = parsed
     payload = sample.payload.to_bytes()
     if last == "done":
-        try:
-            info = json.loads(payload or b"{}")
-        except ValueError:
-            info = {}
-        log.info("recording for %s done: %s; %d sequences held", task, info, len(demos.get(task)))
+        done = decode_or_drop(DemosDone.decode, payload, key, drops)
+        if done is not None:
+            log.info(
+                "recording for %s done: %d sequences (seed %s); %d held",
+                task, len(done.sequence_ids), done.seed, len(demos.get(task)),
+            )  # fmt: skip
         return
-    try:
-        seq = decode_demo(payload)
-    except (MessageError, ValueError) as exc:
-        drops.drop(key, str(exc))
+    seq = decode_or_drop(decode_demo, payload, key, drops)
+    if seq is None:
         return
     if last.isdigit() and int(last) != seq.sequence_id:
         drops.drop(key, f"sequence_id {seq.sequence_id} does not match the key")
@@ -286,12 +261,14 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
 
 
 def _on_query(query: Any, worker: Worker) -> None:
-    payload = query.payload.to_bytes() if query.payload is not None else b""
     try:
-        request = decode_request(payload)
-    except ValueError as exc:
-        field = exc.args[1] if len(exc.args) > 1 else None
-        reply_error(query, str(exc.args[0]), field)
+        request = TrainRequest.parse(query_payload(query))
+    except RequestError as exc:
+        reply_error(query, str(exc), exc.field)
+        query.drop()
+        return
+    if worker.stopping.is_set():
+        reply_error(query, "the trainer is shutting down")
         query.drop()
         return
     worker.jobs.put((query, request))

@@ -12,6 +12,9 @@ import json
 import sys
 import time
 
+from shared.keys import DEFAULT_TASK
+from shared.messages.trainer import METHODS
+
 HELP = "build a Manipulation Manifold from a dataset file (paper or structured method)"
 
 
@@ -19,12 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", required=True, help="dataset file (.npz, docs/dataset.md)")
     parser.add_argument(
         "--method",
-        choices=("paper", "structured", "both"),
+        choices=(*METHODS, "both"),
         default="paper",
         help="construction method (both: NAME-paper and NAME-structured, one table)",
     )
     parser.add_argument("--name", required=True, help="store name of the manifold")
-    parser.add_argument("--task", default="cap-turning")
+    parser.add_argument("--task", default=DEFAULT_TASK)
     parser.add_argument("--json", action="store_true", help="print the reply(s) as JSON only")
     parser.add_argument("--no-upload", action="store_true", help="do not upload to the store")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation")
@@ -61,17 +64,17 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.trainer.construction import ConstructionError
-    from services.trainer.evaluation import table
     from services.trainer.jobs import Throttle, run_job, store_upload
+    from shared.construction import ConstructionError
     from shared.dataset import Dataset, DatasetError
+    from shared.evaluation import table
 
     try:
         dataset = Dataset.load(args.dataset)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    methods = ["paper", "structured"] if args.method == "both" else [args.method]
+    methods = list(METHODS) if args.method == "both" else [args.method]
     uploader = None if args.no_upload else store_upload
     replies, metrics = [], {}
     for method in methods:

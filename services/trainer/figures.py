@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from services.trainer.evaluation import table_cells  # noqa: E402
+from shared.evaluation import table_cells  # noqa: E402
 from shared.manifold import RADIUS_DIM, TIME_DIM, Manifold  # noqa: E402
 
 

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.trainer.construction import (
+from shared.construction import (
     MIN_SEQUENCES_PER_RADIUS,
     Construction,
     ConstructionError,
@@ -23,9 +23,9 @@ from services.trainer.construction import (
     build,
     validate,
 )
-from services.trainer.evaluation import Evaluation, evaluate
-from shared.dataset import Dataset
-from shared.dataset import Sequence as DemoSequence
+from shared.dataset import Dataset, Demonstration
+from shared.evaluation import Evaluation, evaluate
+from shared.keys import DEFAULT_TASK
 from shared.manifold import Manifold
 from shared.messages.trainer import TrainReply
 from shared.ukr import limit_blas_threads
@@ -87,11 +87,11 @@ class Throttle:
 
 
 def run_job(
-    sequences: Dataset | list[DemoSequence],
+    sequences: Dataset | list[Demonstration],
     *,
     name: str,
     method: str,
-    task: str = "cap-turning",
+    task: str = DEFAULT_TASK,
     run_evaluation: bool = True,
     upload: Uploader | None = None,
     figures_dir: str | Path | None = None,
@@ -123,7 +123,7 @@ def run_job(
 
 
 def _run_job(
-    sequences: Dataset | list[DemoSequence],
+    sequences: Dataset | list[Demonstration],
     *,
     name: str,
     method: str,
@@ -161,8 +161,6 @@ def _run_job(
             construction, seqs, config=config, progress=staged("evaluate"), max_iter=max_iter
         )
         metrics = evaluation.metrics
-    else:
-        metrics.update(construction.manifold.metrics())
     figures: list[Path] = []
     if figures_dir is not None:
         from services.trainer import figures as fig

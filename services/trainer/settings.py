@@ -7,6 +7,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from shared import keys
+from shared.keys import DEFAULT_TASK
 from shared.settings import MMSettings
 
 
@@ -15,7 +17,7 @@ class TrainerSettings(MMSettings):
 
     model_config = SettingsConfigDict(env_prefix="MM_TRAINER_")
 
-    task: str = Field(default="cap-turning", pattern=r"^[A-Za-z0-9_.\-]+$")
+    task: str = Field(default=DEFAULT_TASK, pattern=keys.CHUNK_PATTERN)
     upload: bool = Field(default=True, description="upload results to the store over REST")
     figures_dir: Path | None = Field(
         default=None, description="write the latent-distribution and evaluation PNGs here"

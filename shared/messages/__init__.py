@@ -16,7 +16,6 @@ from shared.messages.core import (
     ENCODING_JSON,
     ENCODING_PNG,
     JOINT_VECTOR_BYTES,
-    SCHEMA_VERSION,
     ErrorReply,
     FiniteFloat,
     Joints,
@@ -27,7 +26,6 @@ from shared.messages.core import (
     RequestError,
     decode_joints,
     decode_joints_any,
-    decode_json_object,
     encode_joints,
 )
 from shared.messages.physics import (
@@ -42,15 +40,14 @@ from shared.messages.physics import (
     StepRequest,
 )
 from shared.messages.store import ManifoldAnnouncement
-from shared.messages.trainer import DemoSequence, TrainProgress, TrainReply, TrainRequest
+from shared.messages.trainer import DemonstrationMessage, TrainProgress, TrainReply, TrainRequest
 
 __all__ = [
     "ENCODING_JOINTS",
     "ENCODING_JSON",
     "ENCODING_PNG",
     "JOINT_VECTOR_BYTES",
-    "SCHEMA_VERSION",
-    "DemoSequence",
+    "DemonstrationMessage",
     "ErrorReply",
     "FingertipContact",
     "FiniteFloat",
@@ -74,6 +71,5 @@ __all__ = [
     "TrainRequest",
     "decode_joints",
     "decode_joints_any",
-    "decode_json_object",
     "encode_joints",
 ]

@@ -6,9 +6,8 @@ from typing import Annotated
 
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Message, Request
-
-Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=100)]
+from shared.keys import DEFAULT_TASK
+from shared.messages.core import FiniteFloat, KeyChunk, Message, Request
 
 
 class TurnRequest(Request):
@@ -18,8 +17,8 @@ class TurnRequest(Request):
     ``<manifold>-<method>`` (the names ``manifolds train`` and the demo use).
     """
 
-    manifold: Name = "cap-turning"
-    method: Name | None = None
+    manifold: KeyChunk = DEFAULT_TASK
+    method: KeyChunk | None = None
     cycles: Annotated[int, Field(ge=1, le=1000)] = 3
     speed: Annotated[FiniteFloat, Field(gt=0.05, le=20.0)] = Field(
         default=1.0, description="manifold cycles per nominal cycle time (1 = demonstrated speed)"

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError
 
+from shared import keys
+from shared.errors import InputError
 from shared.hand_model import N_JOINTS
-
-SCHEMA_VERSION = 1
 
 JOINT_VECTOR_DTYPE = np.dtype("<f8")
 JOINT_VECTOR_BYTES = N_JOINTS * JOINT_VECTOR_DTYPE.itemsize
@@ -21,9 +20,13 @@ ENCODING_PNG = "image/png"
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False), Strict()]
 Joints = Annotated[list[FiniteFloat], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+#: a hand, task or other key chunk (shared.keys)
+KeyChunk = Annotated[str, Field(pattern=keys.CHUNK_PATTERN, min_length=1, max_length=100)]
+#: a manifold name: store name, key chunk and URL path segment
+ManifoldName = Annotated[str, Field(pattern=keys.MANIFOLD_NAME_PATTERN, max_length=64)]
 
 
-class MessageError(ValueError):
+class MessageError(InputError):
     """A payload that cannot be decoded into the expected message."""
 
 
@@ -95,17 +98,6 @@ def _first_error(exc: ValidationError) -> str:
     return "; ".join(parts) + more
 
 
-def decode_json_object(payload: bytes | str) -> dict[str, Any]:
-    """Plain JSON object (for hand-written tools); MessageError on anything else."""
-    try:
-        value = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MessageError(f"payload is not JSON: {exc}") from None
-    if not isinstance(value, dict):
-        raise MessageError(f"payload must be a JSON object, got {type(value).__name__}")
-    return value
-
-
 class ErrorReply(Message):
     """What a queryable answers (with ``reply_err``) to a request it refuses."""
 
@@ -123,9 +115,16 @@ class JointTarget(Message):
 class RequestError(MessageError):
     """A request that fails validation; ``field`` names the offending field (or None)."""
 
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
+    @classmethod
+    def of(cls, exc: ValidationError) -> RequestError:
+        """The first error of a pydantic validation, naming its field."""
+        err = exc.errors(include_url=False, include_input=False)[0]
+        field = ".".join(str(p) for p in err.get("loc", ())) or None
+        if err.get("type") == "json_invalid":
+            return cls(f"request is not valid JSON: {err.get('msg')}")
+        if err.get("type") == "model_type":
+            return cls("request must be a JSON object")
+        return cls(f"{field or '<body>'}: {err.get('msg')}", field)
 
 
 class Request(Message):
@@ -143,11 +142,12 @@ class Request(Message):
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
-            err = exc.errors(include_url=False, include_input=False)[0]
-            loc = [str(p) for p in err.get("loc", ())]
-            field = ".".join(loc) or None
-            if err.get("type") == "json_invalid":
-                raise RequestError(f"request is not valid JSON: {err.get('msg')}") from None
-            if err.get("type") == "model_type":
-                raise RequestError("request must be a JSON object") from None
-            raise RequestError(f"{field or '<body>'}: {err.get('msg')}", field) from None
+            raise RequestError.of(exc) from None
+
+    @classmethod
+    def build(cls, **fields: Any) -> Self:
+        """The request from Python values, validated as on the bus (same RequestError)."""
+        try:
+            return cls.model_validate(fields)
+        except ValidationError as exc:
+            raise RequestError.of(exc) from None

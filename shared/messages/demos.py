@@ -1,8 +1,8 @@
 """Datasource messages: the record request/reply and the recorded demonstrations.
 
 A recorded sequence travels on ``mm/demos/<task>/<sequence-id>`` as
-:class:`DemoSequence` (the trainer's schema, field names as in
-:class:`shared.dataset.Sequence`); after the last one ``mm/demos/<task>/done``
+:class:`DemonstrationMessage` (the trainer's schema, field names as in
+:class:`shared.dataset.Demonstration`); after the last one ``mm/demos/<task>/done``
 carries :class:`DemosDone`.
 """
 
@@ -12,13 +12,15 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Message, Request
-from shared.messages.trainer import DemoSequence
+from shared.keys import DEFAULT_TASK
+from shared.messages.core import FiniteFloat, KeyChunk, Message, Request
+from shared.messages.trainer import DemonstrationMessage
+from shared.tasks.cap_turning import DEFAULT_RADII_CM, DEMONSTRATOR_RADIUS_RANGE_CM
 
-RADIUS_RANGE_CM = (1.5, 4.0)  # what the scripted demonstrator turns (tested)
-DEFAULT_RADII_CM = (1.5, 2.0, 2.5, 3.0, 3.5)
-TaskName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$")]
-Radius = Annotated[FiniteFloat, Field(ge=RADIUS_RANGE_CM[0], le=RADIUS_RANGE_CM[1])]
+Radius = Annotated[
+    FiniteFloat,
+    Field(ge=DEMONSTRATOR_RADIUS_RANGE_CM[0], le=DEMONSTRATOR_RADIUS_RANGE_CM[1]),
+]
 
 
 class RecordRequest(Request):
@@ -35,7 +37,7 @@ class RecordRequest(Request):
         default=5, description="sequences per radius"
     )
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
-    task: TaskName = "cap-turning"
+    task: KeyChunk = DEFAULT_TASK
     out: str | None = Field(default=None, description="also write the dataset file here (.npz)")
     source: Literal["scripted"] = "scripted"
 
@@ -67,9 +69,7 @@ class RecordReply(DemosDone):
 
 
 __all__ = [
-    "DEFAULT_RADII_CM",
-    "RADIUS_RANGE_CM",
-    "DemoSequence",
+    "DemonstrationMessage",
     "DemosDone",
     "RadiusSummary",
     "RecordReply",

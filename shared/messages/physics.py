@@ -12,18 +12,18 @@ from pydantic import Field
 
 from shared.hand_model import FINGERTIPS
 from shared.messages.core import FiniteFloat, Joints, Message, Request
+from shared.tasks.cap_turning import (
+    CAMERAS,
+    CAP_HEIGHT_CM_RANGE,
+    CAP_RADIUS_CM_RANGE,
+    DAMPING_RANGE,
+    FRICTION_TORQUE_RANGE,
+)
 
-# Bounds repeated from shared.scene (which imports mujoco; messages must not).
-# tests/physics checks that both agree.
-CAP_RADIUS_CM_RANGE = (1.0, 4.0)
-CAP_HEIGHT_CM_RANGE = (0.5, 4.0)
-FRICTION_TORQUE_RANGE = (0.0, 0.5)
-DAMPING_RANGE = (0.0, 0.5)
-CAMERAS = ("front", "side", "top", "closeup", "thumb")
 MAX_STEP_TARGETS = 5000
 MAX_STEPS_PER_TARGET = 5000
 
-Camera = Literal["front", "side", "top", "closeup", "thumb"]
+Camera = Literal[CAMERAS]
 Tip = Literal["ff", "mf", "rf", "lf", "th"]
 
 

@@ -7,19 +7,27 @@ from typing import TYPE_CHECKING, Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from shared.messages.core import FiniteFloat, Joints, Message, MessageError
+from shared.keys import DEFAULT_TASK
+from shared.messages.core import (
+    FiniteFloat,
+    Joints,
+    KeyChunk,
+    ManifoldName,
+    Message,
+    MessageError,
+    Request,
+)
 
 if TYPE_CHECKING:
-    from shared.dataset import Sequence
+    from shared.dataset import Demonstration
 
+#: the manifold constructions (shared.construction)
 METHODS = ("paper", "structured")
-Method = Literal["paper", "structured"]
-# Names become store names, Zenoh key chunks and URL path segments.
-ManifoldName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
+Method = Literal[METHODS]
 MAX_DEMO_POSTURES = 10_000
 
 
-class TrainRequest(Message):
+class TrainRequest(Request):
     """Query payload of ``mm/trainer/train``.
 
     Without ``dataset`` the trainer uses the sequences it collected from
@@ -33,7 +41,7 @@ class TrainRequest(Message):
         min_length=1,
         description="path of a dataset file (.npz) readable by the trainer",
     )
-    task: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$")] = "cap-turning"
+    task: KeyChunk = DEFAULT_TASK
     evaluate: bool = Field(default=True, description="run the evaluation (LOO, LORO, ...)")
     upload: bool = Field(default=True, description="store the manifold (if the trainer may upload)")
 
@@ -64,10 +72,10 @@ class TrainProgress(Message):
     message: str = ""
 
 
-class DemoSequence(Message):
+class DemonstrationMessage(Message):
     """One recorded demonstration as the trainer accepts it on ``mm/demos/<task>/<id>``.
 
-    Field names follow :class:`shared.dataset.Sequence`; the datasource publishes it
+    Field names follow :class:`shared.dataset.Demonstration`; the datasource publishes it
     (re-exported by ``shared.messages.demos``). Without ``time_s`` the trainer assumes
     20 Hz; without ``cap_angle``, zeros.
     """
@@ -85,8 +93,8 @@ class DemoSequence(Message):
     source: str = "demo"
 
     @classmethod
-    def from_sequence(cls, seq: Sequence) -> DemoSequence:
-        """The message for a recorded :class:`shared.dataset.Sequence`."""
+    def from_demonstration(cls, seq: Demonstration) -> DemonstrationMessage:
+        """The message for a recorded :class:`shared.dataset.Demonstration`."""
         return cls(
             sequence_id=seq.sequence_id,
             radius_cm=seq.radius_cm,
@@ -97,13 +105,13 @@ class DemoSequence(Message):
             source=seq.source,
         )
 
-    def to_sequence(self) -> Sequence:
-        """The :class:`shared.dataset.Sequence` (raises MessageError where it is invalid)."""
-        from shared.dataset import DatasetError, Sequence
+    def to_demonstration(self) -> Demonstration:
+        """The :class:`shared.dataset.Demonstration` (raises MessageError where it is invalid)."""
+        from shared.dataset import DatasetError, Demonstration
 
         n = len(self.postures)
         try:
-            return Sequence(
+            return Demonstration(
                 sequence_id=self.sequence_id,
                 radius_cm=self.radius_cm,
                 postures=np.asarray(self.postures, dtype=np.float64),

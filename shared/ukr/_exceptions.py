@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from shared.errors import InputError
+
 __all__ = ["NotFittedError", "UKRFormatError"]
 
 
@@ -13,5 +15,5 @@ class NotFittedError(ValueError, AttributeError):
     """
 
 
-class UKRFormatError(ValueError):
+class UKRFormatError(InputError):
     """Raised when a serialised UKR model is malformed, truncated or of an unknown version."""

@@ -9,12 +9,13 @@ from sqlalchemy.orm import Session
 
 from services.store import crud
 from services.store.models import ManifoldVersion
-from services.store.schemas import NAME_PATTERN, ErrorDetail, ValidationErrorBody
+from services.store.schemas import ErrorDetail, ValidationErrorBody
+from shared import keys
 
 NamePath = Annotated[
     str,
     Path(
-        pattern=NAME_PATTERN,
+        pattern=keys.MANIFOLD_NAME_PATTERN,
         max_length=64,
         description="manifold name ([A-Za-z0-9][A-Za-z0-9_.-]*, at most 64 characters)",
         examples=["cap-turning"],

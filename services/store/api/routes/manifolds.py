@@ -6,6 +6,7 @@ import logging
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Query, Request, Response, status
+from fastapi.responses import JSONResponse
 
 from services.store import compute, crud
 from services.store.api.common import (
@@ -21,14 +22,15 @@ from services.store.api.common import (
 from services.store.api.deps import SessionDep, SettingsDep, StateDep, Writer
 from services.store.models import ManifoldVersion
 from services.store.schemas import (
-    NAME_PATTERN,
     ManifoldCreate,
     ManifoldCreated,
     ManifoldDetail,
     ManifoldPage,
     ManifoldSummary,
+    ModelDocument,
     VersionDeleted,
 )
+from shared import keys
 
 log = logging.getLogger("mm.store")
 router = APIRouter(prefix="/manifolds", tags=["manifolds"])
@@ -55,7 +57,8 @@ def summary(row: ManifoldVersion, versions: list[int]) -> ManifoldSummary:
 def list_manifolds(
     session: SessionDep,
     task: Annotated[
-        str | None, Query(pattern=NAME_PATTERN, max_length=64, description="only this task")
+        str | None,
+        Query(pattern=keys.MANIFOLD_NAME_PATTERN, max_length=64, description="only this task"),
     ] = None,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
@@ -80,10 +83,10 @@ def upload(
     """Store a fitted model as the next version of ``name`` and announce it on Zenoh."""
     try:
         parsed = compute.parse_model_document(
-            body.model.model_dump(), max_samples=settings.max_samples
+            body.model.model_dump(exclude_unset=True), max_samples=settings.max_samples
         )
-    except compute.InputError as exc:
-        raise compute.InputError(str(exc), loc=("body", "model")) from None
+    except compute.InvalidRequest as exc:
+        raise compute.InvalidRequest(str(exc), loc=("body", "model")) from None
     new = crud.NewVersion(
         task=body.task,
         method=body.method,
@@ -174,6 +177,27 @@ def get_manifold(
         checksums=crud.checksums(session, row=row),
         latent=stored["latent"].tolist() if arrays else None,
         postures=stored["postures"].tolist() if arrays else None,
+    )
+
+
+@router.get(
+    "/{name}/document",
+    response_model=ModelDocument,
+    responses={**NOT_FOUND, **INVALID, **CORRUPT},
+)
+def get_document(name: NamePath, session: SessionDep, version: VersionQuery = None) -> JSONResponse:
+    """The model document exactly as it was uploaded (a Manifold's conventions included),
+    rebuilt from the stored rows and the checksum-verified arrays."""
+    row = version_or_404(session, name, version)
+    stored = crud.load_arrays(session, row=row)
+    return JSONResponse(
+        compute.document(
+            meta=row.model_meta,
+            hyperparams=row.hyperparams,
+            latent=stored["latent"],
+            postures=stored["postures"],
+            sequence_ids=row.sequence_ids or None,
+        )
     )
 
 

@@ -34,7 +34,7 @@ RESPONSES = {**NOT_FOUND, **INVALID, **CORRUPT}
 
 def _check_count(n: int, limit: int, field: str) -> None:
     if n > limit:
-        raise compute.InputError(
+        raise compute.InvalidRequest(
             f"{n} points in one request; this store answers at most {limit} (MM_STORE_MAX_POINTS)",
             loc=("body", field),
         )
@@ -105,7 +105,7 @@ def trajectory(
     latent dim 1 by the manifold's radius map (the identity for the paper's method).
     """
     if steps > settings.max_steps:
-        raise compute.InputError(
+        raise compute.InvalidRequest(
             f"steps={steps}; this store answers at most {settings.max_steps} (MM_STORE_MAX_STEPS)",
             loc=("query", "steps"),
         )

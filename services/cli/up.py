@@ -1,0 +1,129 @@
+"""``manifolds up``: the router and every installed service as child processes.
+
+Logs are prefixed with the child's name. Each child must declare its
+liveliness token before the launcher reports the system up. A child that dies
+is reported loudly and not restarted. Ctrl-C / SIGTERM stops every child
+(SIGTERM, then SIGKILL after a grace period); children also get SIGTERM from
+the kernel if the launcher itself is killed, so none is left orphaned.
+
+The supervision itself is :class:`shared.supervisor.Supervisor` (``manifolds demo``
+uses it too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+
+from shared.bus import BusError, open_session, shutdown_on_signals
+from shared.settings import BusSettings, RouterSettings, load
+from shared.supervisor import Child, Supervisor
+from shared.util import module_exists
+
+HELP = "start the router and all services, wait until they are alive, stop them on Ctrl-C"
+log = logging.getLogger("mm.up")
+
+# Start order: the store first (others talk to it), then physics (datasource and
+# controller need it).
+SERVICES = ("store", "physics", "datasource", "trainer", "controller")
+
+
+def installed_services() -> list[str]:
+    return [s for s in SERVICES if module_exists(f"services.{s}.__main__")]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--services",
+        default=None,
+        help=f"comma-separated subset of {','.join(SERVICES)} (default: all installed; '' for none)",
+    )
+    parser.add_argument(
+        "--probes", type=int, default=0, help="also start N probe participants (wiring checks)"
+    )
+    parser.add_argument(
+        "--no-router", action="store_true", help="use a router that is already running"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=60.0, help="seconds to wait for each child to be alive"
+    )
+    parser.add_argument(
+        "--exit-when-up",
+        action="store_true",
+        help="stop everything as soon as all children are alive (smoke test)",
+    )
+
+
+def _children(args: argparse.Namespace) -> list[Child]:
+    installed = installed_services()
+    if args.services is None:
+        wanted = installed
+    else:
+        wanted = [s.strip() for s in args.services.split(",") if s.strip()]
+        unknown = [s for s in wanted if s not in installed]
+        if unknown:
+            raise SystemExit(
+                f"error: unknown or not installed service(s) {', '.join(unknown)}; "
+                f"installed: {', '.join(installed) or 'none'}"
+            )
+    py = sys.executable
+    children = [Child(s, [py, "-m", f"services.{s}"], service=s) for s in wanted]
+    children += [
+        Child(f"probe-{i}", [py, "-m", "services.probe", "--instance", f"probe-{i}"], "probe",
+              instance=f"probe-{i}")
+        for i in range(1, args.probes + 1)
+    ]  # fmt: skip
+    return children
+
+
+def run(args: argparse.Namespace) -> int:
+    bus = load(BusSettings)
+    router_settings = load(RouterSettings)
+    children = _children(args)
+    router = None
+    if not args.no_router:
+        router = Child("router", [sys.executable, "-m", "services.cli.router"])
+        router.ready_marker = "router ready"
+    t0 = time.monotonic()
+    supervisor = Supervisor()
+    with shutdown_on_signals() as stop:
+        try:
+            if router is not None:
+                supervisor.start(router)
+                log.info("router starting on %s", ",".join(router_settings.listen))
+                remaining = args.timeout - (time.monotonic() - t0)
+                if not supervisor.wait_ready(router, remaining, stop):
+                    return 1
+            try:
+                session = open_session(bus)
+            except BusError as exc:
+                log.error("%s", exc)
+                return 2
+            with session:
+                for child in children:
+                    supervisor.start(child)
+                for child in children:
+                    if not supervisor.wait_alive(session, child, args.timeout, stop):
+                        return 1
+                names = ", ".join(c.name for c in children) or "no services"
+                log.info("up in %.1f s: router + %s", time.monotonic() - t0, names)
+                print(f"all up: {names}", flush=True)
+                if args.exit_when_up:
+                    return 0
+                while not stop.wait(0.2):
+                    for child in supervisor.newly_dead():
+                        log.error(
+                            "%s exited with code %s (not restarted)",
+                            child.name,
+                            child.proc.returncode,
+                        )
+                    if router is not None and not router.alive():
+                        log.error("the router is gone: stopping everything")
+                        return 1
+            return 0
+        finally:
+            # Services first, the router last, so services close their sessions cleanly.
+            supervisor.stop_all()
+            log.info("stopped (ran %.1f s)", time.monotonic() - t0)

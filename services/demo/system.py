@@ -1,0 +1,171 @@
+"""The demo's own system: a router on a free port, a store on a free port with SQLite
+under ``<out>/data/store``, and the services, as supervised child processes.
+
+Nothing is shared with a system that may already run on the machine: every child gets
+``MM_ROUTER_LISTEN`` / ``MM_BUS_CONNECT`` for the demo's router and ``MM_STORE_URL`` for
+the demo's store; the caller's other ``MM_*`` variables are not passed on (the demo runs
+the embedded defaults). Each child's output goes to ``<out>/data/logs/<name>.log``.
+
+Two physics instances run: ``rec`` (lockstep clock, hand ``rec``) for the datasource and
+the open-loop playback, and ``main`` (real-time clock at ``MM_PHYSICS_SPEED``, hand
+``rh``) for the controller; the real-time one is started only when the turns need it,
+so it does not compete with the recording and training for the two cores.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import sys
+import threading
+from pathlib import Path
+
+from shared.errors import UnavailableError
+from shared.supervisor import Child, Supervisor
+
+log = logging.getLogger("mm.demo")
+
+REC_HAND = "rec"
+TURN_HAND = "rh"
+
+
+class ChildError(UnavailableError):
+    """A child that did not come up or died; the message has the tail of its log."""
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+class DemoSystem:
+    def __init__(
+        self,
+        data_dir: Path,
+        *,
+        physics_speed: float,
+        router_port: int | None = None,
+        store_port: int | None = None,
+    ) -> None:
+        self.data_dir = Path(data_dir).resolve()
+        self.log_dir = self.data_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.telemetry_dir = self.data_dir / "telemetry"
+        self.router_port = router_port or free_port()
+        self.store_port = store_port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.store_url = f"http://127.0.0.1:{self.store_port}"
+        self.physics_speed = physics_speed
+        env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+        env.update(
+            MM_ROUTER_LISTEN=self.endpoint,
+            MM_BUS_CONNECT=self.endpoint,
+            MM_STORE_URL=self.store_url,
+            MM_STORE_PORT=str(self.store_port),
+            MM_STORE_DATA_DIR=str(self.data_dir / "store"),
+            MM_CONTROLLER_TELEMETRY_DIR=str(self.telemetry_dir),
+        )
+        self.env = env
+        self.supervisor = Supervisor(env, logger=log)
+        self._files: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self.session = None
+
+    # --- children --------------------------------------------------------------------
+    def _sink(self, name: str, line: str) -> None:
+        with self._lock:
+            f = self._files.get(name)
+            if f is None:
+                f = (self.log_dir / f"{name}.log").open("a", buffering=1)
+                self._files[name] = f
+            f.write(line + "\n")
+
+    def _child(self, name: str, module: str, service: str | None, instance: str = "main",
+               **env: str) -> Child:  # fmt: skip
+        return Child(
+            name, [sys.executable, "-m", module], service=service, instance=instance,
+            env=env or None, sink=self._sink,
+        )  # fmt: skip
+
+    def core_children(self) -> list[Child]:
+        return [
+            self._child("store", "services.store", "store"),
+            self._child(
+                "physics-rec", "services.physics", "physics", REC_HAND,
+                MM_PHYSICS_HAND=REC_HAND, MM_PHYSICS_CLOCK="lockstep", MM_BUS_INSTANCE=REC_HAND,
+            ),
+            self._child("datasource", "services.datasource", "datasource",
+                        MM_DATASOURCE_HAND=REC_HAND),
+            self._child("trainer", "services.trainer", "trainer"),
+        ]  # fmt: skip
+
+    def turn_children(self) -> list[Child]:
+        return [
+            self._child(
+                "physics", "services.physics", "physics", "main",
+                MM_PHYSICS_HAND=TURN_HAND, MM_PHYSICS_CLOCK="realtime",
+                MM_PHYSICS_SPEED=f"{self.physics_speed:g}",
+            ),
+            self._child("controller", "services.controller", "controller"),
+        ]  # fmt: skip
+
+    def start_router(self, timeout_s: float, stop: threading.Event) -> None:
+        (self.log_dir / "router.log").unlink(missing_ok=True)
+        router = self._child("router", "services.cli.router", None)
+        router.ready_marker = "router ready"
+        self.supervisor.start(router)
+        if not self.supervisor.wait_ready(router, timeout_s, stop):
+            raise ChildError(f"the router did not start:\n{tail(self.log_dir / 'router.log')}")
+        from shared.bus import open_session
+        from shared.settings import BusSettings
+
+        self.session = open_session(BusSettings(connect=[self.endpoint]))
+
+    def start(self, children: list[Child], timeout_s: float, stop: threading.Event,
+              on_alive=None) -> None:  # fmt: skip
+        """Start ``children`` together, then wait until each has its liveliness token."""
+        for child in children:
+            (self.log_dir / f"{child.name}.log").unlink(missing_ok=True)
+            self.supervisor.start(child)
+        for i, child in enumerate(children):
+            if not self.supervisor.wait_alive(self.session, child, timeout_s, stop):
+                raise ChildError(
+                    f"{child.name} did not come up (log {self.log_dir / (child.name + '.log')}):\n"
+                    f"{tail(self.log_dir / f'{child.name}.log')}"
+                )
+            if on_alive is not None:
+                on_alive(i + 1, child)
+
+    def check(self) -> None:
+        """Raise if a child died."""
+        for child in self.supervisor.newly_dead():
+            raise ChildError(
+                f"{child.name} exited with code {child.proc.returncode}:\n"
+                f"{tail(self.log_dir / f'{child.name}.log')}"
+            )
+
+    def running(self) -> list[str]:
+        return [c.name for c in self.supervisor.started if c.alive()]
+
+    def stop(self) -> None:
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:  # noqa: BLE001 - closing on the way out
+                log.debug("closing the demo session failed", exc_info=True)
+            self.session = None
+        self.supervisor.stop_all()
+        with self._lock:
+            for f in self._files.values():
+                f.close()
+            self._files.clear()

@@ -1,0 +1,162 @@
+"""The simulation of one scene: MuJoCo model and data, targets, steps and states.
+
+:class:`HandSim` owns model and data of one scene and exposes ``step`` and ``state``;
+it knows nothing of services or transport. The physics service wraps it (clocks,
+requests, watchdog: ``services/physics/core.py``); the datasource's and the
+controller's in-process runners step it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # headless; before the first ``import mujoco``
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from shared import hand_model as hm  # noqa: E402
+from shared import scene as sc  # noqa: E402
+from shared.errors import OperationError  # noqa: E402
+from shared.messages import FingertipContact, HandState, SceneDescription  # noqa: E402
+
+log = logging.getLogger("mm.sim")
+
+_BAD_WARNINGS = [
+    int(w)
+    for w in (
+        mujoco.mjtWarning.mjWARN_BADQACC,
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADCTRL,
+    )
+]
+_MAX_ABS_QVEL = 1e4  # [rad/s] beyond this the state is treated as blown up
+_NOT_TOUCHING = FingertipContact(touching=False, force=0.0)  # shared: never mutated
+_NO_CONTACTS = dict.fromkeys(hm.FINGERTIPS, _NOT_TOUCHING)
+
+
+class Blowup(OperationError):
+    """The simulation produced NaN/inf or MuJoCo reported an instability."""
+
+
+# --- the simulation ----------------------------------------------------------------------
+class HandSim:
+    """One scene's model and data; a step applies the current target.
+
+    Args:
+        params: the scene to build.
+        q0: initial posture (24,) [rad]; default the open posture.
+    """
+
+    def __init__(self, params: sc.SceneParams | None = None, q0: np.ndarray | None = None) -> None:
+        self.steps = 0
+        self.reset(params or sc.SceneParams(), q0)
+
+    def reset(self, params: sc.SceneParams, q0: np.ndarray | None = None) -> None:
+        """Rebuild the scene; the hand starts (and is held) at ``q0``."""
+        if q0 is None:
+            q0 = sc.open_posture()
+            if params.seed is not None:
+                rng = np.random.default_rng(params.seed)
+                q0 = q0 + rng.normal(0.0, 0.01, hm.N_JOINTS)
+        q0 = hm.couple_distal(hm.validate_posture(q0))
+        self.scene = sc.build_scene(params)
+        self.model = self.scene.model
+        self.data = mujoco.MjData(self.model)
+        self.q0 = q0
+        sc.set_posture(self.scene, self.data, q0)
+        mujoco.mj_forward(self.model, self.data)
+        self.target = q0.copy()
+        self._ctrl = hm.posture_to_controls(q0)
+        self._warnings = 0
+        self._tip_of_geom = {g: tip for tip, g in self.scene.tip_geoms.items()}
+
+    @property
+    def params(self) -> sc.SceneParams:
+        return self.scene.params
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def set_target(self, q: np.ndarray) -> None:
+        """Set the 24-D joint target [rad] (validated, clamped to ranges)."""
+        self.target = hm.clamp_to_ranges(hm.validate_posture(q))
+        self._ctrl = hm.posture_to_controls(self.target)
+        self.data.ctrl[self.scene.actuator_ids] = self._ctrl
+
+    def hold(self) -> None:
+        """Target the current posture (what the watchdog does)."""
+        self.set_target(hm.couple_distal(self.posture()))
+
+    def posture(self) -> np.ndarray:
+        return sc.get_posture(self.scene, self.data)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` steps under the current target; raises :class:`Blowup`."""
+        m, d = self.model, self.data
+        d.ctrl[self.scene.actuator_ids] = self._ctrl
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+        self.steps += n
+        warnings = int(d.warning.number[_BAD_WARNINGS].sum())
+        if warnings != self._warnings:
+            self._warnings = warnings
+            raise Blowup(f"MuJoCo reported an instability at t={d.time:.4f} s")
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise Blowup(f"non-finite state at t={d.time:.4f} s")
+        if np.max(np.abs(d.qvel)) > _MAX_ABS_QVEL:
+            raise Blowup(f"joint velocity beyond {_MAX_ABS_QVEL:g} rad/s at t={d.time:.4f} s")
+
+    def contacts(self) -> dict[str, FingertipContact]:
+        """Per fingertip: touching the cap, and the summed normal force [N]."""
+        d = self.data
+        out = dict(_NO_CONTACTS)
+        if d.ncon:
+            geoms = d.contact.geom[: d.ncon]
+            cap = self.scene.cap_geom
+            hits = np.flatnonzero((geoms[:, 0] == cap) | (geoms[:, 1] == cap))
+            if hits.size:
+                force: dict[str, float] = {}
+                f6 = np.zeros(6)
+                for i in hits:
+                    g1, g2 = geoms[i]
+                    tip = self._tip_of_geom.get(int(g2 if g1 == cap else g1))
+                    if tip is None:
+                        continue
+                    mujoco.mj_contactForce(self.model, d, int(i), f6)
+                    force[tip] = force.get(tip, 0.0) + abs(float(f6[0]))
+                # model_construct: the values are ours and finite (step() checks them).
+                for tip, f in force.items():
+                    out[tip] = FingertipContact.model_construct(touching=True, force=f)
+        return out
+
+    def state(self) -> HandState:
+        d = self.data
+        return HandState.model_construct(
+            t=float(d.time),
+            q=[float(v) for v in self.posture()],
+            cap_angle=float(d.qpos[self.scene.cap_qpos]),
+            cap_velocity=float(d.qvel[self.scene.cap_dof]),
+            contacts=self.contacts(),
+        )
+
+    def describe(self) -> SceneDescription:
+        p = self.params
+        info = self.scene.describe()
+        return SceneDescription(
+            cap_radius_cm=p.cap_radius_cm,
+            cap_height_cm=p.cap_height_cm,
+            friction_torque=p.friction_torque,
+            damping=p.damping,
+            seed=p.seed,
+            timestep=info["timestep"],
+            cap_centre=info["cap_centre"],
+            neck_radius=info["neck_radius"],
+            palm_position=info["palm_position"],
+            cameras=info["cameras"],
+            t=float(self.data.time),
+        )

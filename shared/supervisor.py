@@ -1,0 +1,163 @@
+"""Child processes under supervision: start, wait until ready or alive, report deaths, stop.
+
+``manifolds up`` and ``manifolds demo`` share it. A child's output goes line by line to
+a sink (default: printed with a ``name |`` prefix); children get SIGTERM from the kernel
+if the supervising process dies, so none is left orphaned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from shared.bus import wait_alive
+
+log = logging.getLogger("mm.supervisor")
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    """One supervised process. Its output goes line by line to ``sink`` (default: printed
+    with a ``name |`` prefix); ``ready_marker`` sets ``ready`` when a line starts with it."""
+
+    name: str
+    argv: list[str]
+    service: str | None = None  # liveliness service name, None for the router
+    instance: str = "main"
+    proc: subprocess.Popen | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+    ready_marker: str | None = None
+    reported_exit: bool = False
+    env: dict[str, str] | None = None  # extra variables for this child only
+    sink: Callable[[str, str], None] | None = None  # (name, line)
+
+    def start(self, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(
+            self.argv,
+            env=dict(env, **(self.env or {})),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            preexec_fn=_die_with_parent,
+        )
+        threading.Thread(target=self._pump, daemon=True, name=f"log-{self.name}").start()
+
+    def _pump(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            if self.ready_marker and line.startswith(self.ready_marker):
+                self.ready.set()
+            if self.sink is not None:
+                self.sink(self.name, line)
+            else:
+                print(f"{self.name:>12} | {line}", flush=True)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+class Supervisor:
+    """Starts children, waits for them to be alive, reports deaths, stops them all.
+
+    ``manifolds up`` and ``manifolds demo`` share it. ``stop_all`` stops the services
+    in reverse start order and the router (a child with ``service=None`` named
+    ``router``) last, so services close their sessions cleanly.
+    """
+
+    def __init__(self, env: dict[str, str] | None = None, logger: logging.Logger = log) -> None:
+        self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.log = logger
+        self.started: list[Child] = []
+
+    def start(self, child: Child) -> Child:
+        child.start(self.env)
+        self.started.append(child)
+        return child
+
+    def wait_ready(self, child: Child, timeout_s: float, stop: threading.Event) -> bool:
+        """Wait for ``child.ready`` (its ready marker line); False if it died or timed out."""
+        deadline = time.monotonic() + timeout_s
+        while not child.ready.wait(0.1):
+            if not child.alive():
+                self.log.error("%s exited with code %s", child.name, child.proc.returncode)
+                return False
+            if stop.is_set() or time.monotonic() > deadline:
+                self.log.error("%s did not become ready", child.name)
+                return False
+        return True
+
+    def wait_alive(
+        self, session, child: Child, timeout_s: float, stop: threading.Event | None = None
+    ) -> bool:
+        """Wait for the child's liveliness token; False if it died, timed out or ``stop``."""
+        stop = stop or threading.Event()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not stop.is_set():
+            if not child.alive():
+                self.log.error(
+                    "%s exited with code %s before it was alive",
+                    child.name,
+                    child.proc.returncode,
+                )
+                return False
+            if wait_alive(session, child.service, child.instance, timeout_s=0.5):
+                self.log.info("%s alive", child.name)
+                return True
+        if not stop.is_set():
+            self.log.error("%s not alive after %.0f s", child.name, timeout_s)
+        return False
+
+    def newly_dead(self) -> list[Child]:
+        """Children that exited since the last call (each reported once)."""
+        dead = []
+        for child in self.started:
+            if not child.alive() and not child.reported_exit:
+                child.reported_exit = True
+                dead.append(child)
+        return dead
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        routers = [c for c in self.started if c.service is None and c.name == "router"]
+        services = [c for c in reversed(self.started) if c not in routers]
+        _stop_all(services, grace_s)
+        _stop_all(routers, grace_s)
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()
+
+
+def _stop_all(children: list[Child], grace_s: float = 5.0) -> None:
+    running = [c for c in children if c.alive()]
+    for child in running:
+        child.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for child in running:
+        try:
+            child.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop within %.0f s: killing it", child.name, grace_s)
+            child.proc.kill()
+            child.proc.wait()
+
+
+__all__ = ["Child", "Supervisor"]

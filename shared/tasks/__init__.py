@@ -1,0 +1,1 @@
+"""The manipulation tasks the system knows, each defined in one module."""

@@ -1,0 +1,115 @@
+"""The cap-turning task: its name, parameters and their bounds, without MuJoCo.
+
+The one definition of what a reset may choose (:class:`SceneParams` validates it, the
+physics messages take their field bounds from here, :mod:`shared.scene` builds the
+MuJoCo model from it) and of the task's constants: the demonstrated radii and pace.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from shared.errors import InputError
+
+TASK = "cap-turning"
+
+#: the radii the paper recorded and the datasource records by default [cm]
+DEFAULT_RADII_CM = (1.5, 2.0, 2.5, 3.0, 3.5)
+#: the radii the scripted demonstrator turns (tested) [cm]
+DEMONSTRATOR_RADIUS_RANGE_CM = (1.5, 4.0)
+#: the scripted demonstrator; recorded datasets carry it
+DEMONSTRATOR_VERSION = "scripted-1"
+#: duration of one demonstrated cycle [s]: the demonstrations' pace, the controller's
+#: nominal cycle and the open-loop playback's
+CYCLE_S = 2.2
+#: a cycle turned the cap when it gained more than this [deg]
+TURNED_DEG = 0.5
+
+CAP_RADIUS_CM_RANGE = (1.0, 4.0)
+CAP_HEIGHT_CM_RANGE = (0.5, 4.0)
+FRICTION_TORQUE_RANGE = (0.0, 0.5)  # [N m]
+DAMPING_RANGE = (0.0, 0.5)  # [N m s / rad]
+
+CAMERAS: tuple[str, ...] = ("front", "side", "top", "closeup", "thumb")
+
+
+class SceneError(InputError):
+    """An invalid scene parameter; ``field`` names it."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}", field)
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """What a scene reset can choose.
+
+    Args:
+        cap_radius_cm: cap radius [cm], 1.0-4.0 (the paper uses 1.5-3.5).
+        cap_height_cm: cap height [cm].
+        friction_torque: dry friction torque of the cap hinge [N m].
+        damping: viscous damping of the cap hinge [N m s / rad].
+        seed: if given, the hand starts from the open posture plus a small
+            seeded joint jitter (std 0.01 rad); ``None`` starts exactly open.
+    """
+
+    cap_radius_cm: float = 2.5
+    cap_height_cm: float = 1.5
+    friction_torque: float = 0.01
+    damping: float = 0.002
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        _check("cap_radius_cm", self.cap_radius_cm, CAP_RADIUS_CM_RANGE, "cm")
+        _check("cap_height_cm", self.cap_height_cm, CAP_HEIGHT_CM_RANGE, "cm")
+        _check("friction_torque", self.friction_torque, FRICTION_TORQUE_RANGE, "N m")
+        _check("damping", self.damping, DAMPING_RANGE, "N m s/rad")
+        if self.seed is not None and (
+            isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0
+        ):
+            raise SceneError("seed", f"must be a non-negative integer or None, got {self.seed!r}")
+
+    @property
+    def cap_radius(self) -> float:
+        """Cap radius [m]."""
+        return self.cap_radius_cm / 100.0
+
+    @property
+    def cap_height(self) -> float:
+        """Cap height [m]."""
+        return self.cap_height_cm / 100.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_request(cls, request: Any) -> SceneParams:
+        """The scene a physics ``ResetRequest`` asks for (SceneError names a bad field)."""
+        return cls(**{name: getattr(request, name) for name in cls.__dataclass_fields__})
+
+
+def _check(name: str, value: Any, bounds: tuple[float, float], unit: str) -> None:
+    lo, hi = bounds
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SceneError(name, f"must be a number, got {value!r}")
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise SceneError(name, f"must be within {lo}-{hi} {unit}, got {value!r}")
+
+
+__all__ = [
+    "CAMERAS",
+    "CYCLE_S",
+    "DEFAULT_RADII_CM",
+    "DEMONSTRATOR_RADIUS_RANGE_CM",
+    "DEMONSTRATOR_VERSION",
+    "TASK",
+    "TURNED_DEG",
+    "CAP_HEIGHT_CM_RANGE",
+    "CAP_RADIUS_CM_RANGE",
+    "DAMPING_RANGE",
+    "FRICTION_TORQUE_RANGE",
+    "SceneError",
+    "SceneParams",
+]

@@ -1,0 +1,184 @@
+"""Recording end to end: router + physics (lockstep) + `manifolds record` / the datasource service."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from shared import bus, keys
+from shared.dataset import Dataset
+from shared.messages.demos import DemonstrationMessage, DemosDone, RecordReply
+from shared.settings import BusSettings
+from tests.utils import REPO, Proc, python_module
+
+pytestmark = pytest.mark.slow
+HAND = "ds"
+EXAMPLES = REPO / "examples" / "glove"
+
+
+def _env(endpoint: str, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    env.update(MM_BUS_CONNECT=endpoint, MM_DATASOURCE_HAND=HAND, **extra)
+    return env
+
+
+@pytest.fixture(scope="module")
+def physics(router_endpoint: str) -> Iterator[Proc]:
+    env = _env(router_endpoint, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND=HAND)
+    env["MM_BUS_INSTANCE"] = "datasource-test"
+    with python_module("services.physics", env=env) as proc:
+        proc.wait_for_line("physics ready", timeout=60)
+        yield proc
+        assert proc.alive(), proc.output[-3000:]
+
+
+def _record(endpoint: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", "record", *args],
+        env=_env(endpoint),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def test_record_defaults_writes_25_turning_sequences(
+    physics: Proc, router_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "demos.npz"
+    res = _record(router_endpoint, "--out", str(out))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "| radius [cm] |" in res.stdout  # the summary table
+    ds = Dataset.load(out)
+    assert len(ds.sequences) == 25
+    assert ds.radii == [1.5, 2.0, 2.5, 3.0, 3.5]
+    assert all(len(group) == 5 for group in ds.by_radius().values())
+    for s in ds.sequences:
+        assert 30 <= len(s) <= 45
+        assert s.turned_deg >= 3.0, (s.sequence_id, s.turned_deg)
+        assert s.source == "scripted"
+    with np.load(out, allow_pickle=False) as raw:  # numpy alone
+        assert raw["postures"].shape[1] == 24
+
+
+def test_same_seed_same_file(physics: Proc, router_endpoint: str, tmp_path: Path) -> None:
+    args = ["--radii", "2.0", "3.0", "--sequences", "1", "--seed", "7"]
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    for path in (a, b):
+        res = _record(router_endpoint, *args, "--out", str(path))
+        assert res.returncode == 0, res.stdout + res.stderr
+    assert a.read_bytes() == b.read_bytes()
+    res = _record(router_endpoint, "--radii", "2.0", "3.0", "--sequences", "1", "--seed", "8",
+                  "--out", str(tmp_path / "c.npz"))  # fmt: skip
+    assert res.returncode == 0
+    assert (tmp_path / "c.npz").read_bytes() != a.read_bytes()
+
+
+def test_bad_arguments_fail_clearly_and_write_nothing(
+    physics: Proc, router_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "x.npz"
+    res = _record(router_endpoint, "--radii", "9", "--out", str(out))
+    assert res.returncode == 2 and "outside the supported range" in res.stderr
+    bad_log = tmp_path / "bad.csv"
+    text = (EXAMPLES / "cap-turning-r2.5.csv").read_text().splitlines()
+    bad_log.write_text("\n".join(text[:10] + [text[10][:20]]) + "\n")
+    res = _record(router_endpoint, "--from-glove", str(bad_log), "--calibration",
+                  str(EXAMPLES / "calibration.json"), "--out", str(out))  # fmt: skip
+    assert res.returncode == 2
+    assert "bad.csv:11" in res.stderr
+    assert not out.exists()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_glove_replay_records_physics_corrected_postures(
+    physics: Proc, router_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "glove.npz"
+    res = _record(
+        router_endpoint,
+        "--from-glove",
+        str(EXAMPLES / "cap-turning-r2.5.csv"),
+        "--calibration",
+        str(EXAMPLES / "calibration.json"),
+        "--samples",
+        "35",
+        "--out",
+        str(out),
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    ds = Dataset.load(out)
+    assert len(ds.sequences) == 1 and len(ds.sequences[0]) == 35
+    assert ds.sequences[0].source == "glove"
+
+
+@contextmanager
+def _datasource(endpoint: str) -> Iterator[tuple[Proc, zenoh.Session]]:
+    """The datasource service and a client session, both on the test router."""
+    with (
+        python_module("services.datasource", env=_env(endpoint)) as service,
+        bus.open_session(BusSettings(connect=[endpoint])) as session,
+    ):
+        service.wait_for_line("datasource ready", timeout=60)
+        yield service, session
+
+
+def test_service_publishes_the_sequences_it_records(
+    physics: Proc, router_endpoint: str, tmp_path: Path
+) -> None:
+    with _datasource(router_endpoint) as (service, session):
+        sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(256))
+        with pytest.raises(bus.BusError, match="radii_cm"):
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps({"radii_cm": [9.0]}).encode())
+        req = {"radii_cm": [2.5], "sequences": 2, "seed": 3, "out": str(tmp_path / "svc.npz")}
+        reply = RecordReply.decode(
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps(req).encode(), timeout_s=120)
+        )
+        assert reply.sequence_ids == [0, 1]
+        got: dict[str, bytes] = {}
+        while "done" not in got:
+            sample = sub.recv()
+            got[str(sample.key_expr).rsplit("/", 1)[1]] = sample.payload.to_bytes()
+        seqs = [DemonstrationMessage.decode(got[k]) for k in ("0", "1")]
+        assert all(s.radius_cm == 2.5 and 30 <= len(s.postures) <= 45 for s in seqs)
+        done = DemosDone.decode(got["done"])
+        assert done.sequence_ids == [0, 1]
+        ds = Dataset.load(tmp_path / "svc.npz")
+        np.testing.assert_allclose(ds.sequences[0].postures, seqs[0].postures)
+        assert service.stop() == 0, service.output[-2000:]
+
+
+def test_sigterm_abandons_a_recording_with_an_error_reply(
+    physics: Proc, router_endpoint: str
+) -> None:
+    import signal
+    import threading
+
+    with _datasource(router_endpoint) as (service, session):
+        errors: list[Exception] = []
+        req = json.dumps({"radii_cm": [2.5], "sequences": 10, "seed": 4}).encode()
+
+        def record() -> None:
+            try:
+                bus.query(session, keys.DATASOURCE_RECORD, req, timeout_s=120)
+            except bus.BusError as exc:
+                errors.append(exc)
+
+        worker = threading.Thread(target=record)
+        worker.start()
+        service.wait_for_line("sequence 0 (r=2.50 cm)", timeout=60)  # recording
+        code = service.stop(signal.SIGTERM, timeout=15)
+        worker.join(timeout=30)
+    assert code == 0, service.output[-2000:]
+    assert errors and "shutting down" in str(errors[0])
+    assert "FATAL" not in service.output
