@@ -275,13 +275,20 @@ class Latest:
         self._item: Any = None
         self._has = False
         self.skipped = 0
+        self.received = 0
 
     def put(self, item: Any) -> None:
         with self._cond:
             if self._has:
                 self.skipped += 1
             self._item, self._has = item, True
-            self._cond.notify()
+            self.received += 1
+            self._cond.notify_all()
+
+    def wait_received(self, count: int, timeout_s: float) -> bool:
+        """Block until ``count`` items have been put in all (without taking any)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.received >= count, timeout_s)
 
     def get(self, timeout_s: float) -> Any | None:
         """The newest item (taking it), or None after ``timeout_s``."""

@@ -1,9 +1,8 @@
 """Offscreen rendering of hand postures and simulation states to PNG and MP4.
 
 Headless by default: ``MUJOCO_GL=egl`` unless a display exists or the caller
-set it (``osmesa`` after ``apt-get install libosmesa6`` is the fallback). The
-variable must be set before the first ``import mujoco``; importing this module
-(or :mod:`shared.scene`) first takes care of that.
+set it (``osmesa`` after ``apt-get install libosmesa6`` is the fallback);
+``shared/__init__.py`` sets the default before the first ``import mujoco``.
 
 A GL context belongs to the thread that created it: create a
 :class:`SceneRenderer` in the thread that renders, and close it there.
@@ -21,13 +20,10 @@ import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # before the first ``import mujoco``
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from shared import scene as sc  # noqa: E402
+from shared import scene as sc
 from shared.errors import OperationError
 
 

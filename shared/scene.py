@@ -25,15 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    # Headless by default; must be decided before the first ``import mujoco``.
-    os.environ["MUJOCO_GL"] = "egl"
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from shared import hand_model as hm  # noqa: E402
-from shared.tasks.cap_turning import CAMERAS, SceneError, SceneParams  # noqa: E402, F401
+from shared import hand_model as hm
+from shared.tasks.cap_turning import CAMERAS, SceneParams
 
 TIMESTEP = 0.002  # [s]
 CAP_CENTRE = np.array([0.0, 0.0, 0.20])  # [m], world frame

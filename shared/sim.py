@@ -9,18 +9,14 @@ controller's in-process runners step it directly.
 from __future__ import annotations
 
 import logging
-import os
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # headless; before the first ``import mujoco``
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from shared import hand_model as hm  # noqa: E402
-from shared import scene as sc  # noqa: E402
-from shared.errors import OperationError  # noqa: E402
-from shared.messages import FingertipContact, HandState, SceneDescription  # noqa: E402
+from shared import hand_model as hm
+from shared import scene as sc
+from shared.errors import OperationError
+from shared.messages import FingertipContact, HandState, SceneDescription
 
 log = logging.getLogger("mm.sim")
 

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 
+import shared  # noqa: F401 - the headless GL default before a test imports mujoco
 from tests.utils import free_port, python_module
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import compose
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.utils import REPO
+
 BIN = Path(sys.executable).parent
 
 

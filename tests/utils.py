@@ -65,10 +65,16 @@ class Proc:
         with self._cond:
             return "\n".join(self.lines)
 
-    def wait_for_line(self, needle: str, timeout: float = 30.0) -> str:
-        """Block until a line containing ``needle`` appears; AssertionError with the log if not."""
+    def mark(self) -> int:
+        """The number of lines so far: ``wait_for_line(..., since=mark)`` looks only after it."""
+        with self._cond:
+            return len(self.lines)
+
+    def wait_for_line(self, needle: str, timeout: float = 30.0, since: int = 0) -> str:
+        """Block until a line containing ``needle`` appears (after line ``since``);
+        AssertionError with the log if it does not within ``timeout``."""
         deadline = time.monotonic() + timeout
-        seen = 0
+        seen = since
         with self._cond:
             while True:
                 for line in self.lines[seen:]:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.hand_model import JOINT_NAMES
-from shared.render import SceneRenderer  # first: sets MUJOCO_GL before mujoco is imported
+from shared.render import SceneRenderer
 
 TIPS = ("ff", "mf", "rf", "lf", "th")
 LAYOUT = "v3"  # part of the cache names: bump when the drawing changes
@@ -102,7 +102,7 @@ def _render(frames_q: np.ndarray, caps: np.ndarray, radius_cm: float, size=(240,
     """
     import mujoco  # noqa: I001
 
-    from shared import scene as sc  # sets MUJOCO_GL before mujoco is imported
+    from shared import scene as sc
 
     key = (round(float(radius_cm), 6), tuple(size))
     if key not in _SCENES:

@@ -11,31 +11,27 @@ interactive viewer (needs a display).
 
 from __future__ import annotations
 
+import argparse
+import logging
 import os
+import sys
+import threading
+from collections.abc import Callable
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # headless; before the first ``import mujoco``
+import zenoh
 
-import argparse  # noqa: E402
-import logging  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-
-import zenoh  # noqa: E402
-
-from services.physics.core import PhysicsCore  # noqa: E402
-from services.physics.settings import PhysicsSettings  # noqa: E402
-from shared import keys  # noqa: E402
-from shared.bus import (  # noqa: E402
+from services.physics.core import PhysicsCore
+from services.physics.settings import PhysicsSettings
+from shared import keys
+from shared.bus import (
     declare_alive,
     json_publisher,
     open_session_or_fail,
     serve,
     shutdown_on_signals,
 )
-from shared.messages import ENCODING_JSON, ENCODING_PNG  # noqa: E402
-from shared.settings import BusSettings, load_or_fail  # noqa: E402
+from shared.messages import ENCODING_JSON, ENCODING_PNG
+from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.physics")
 

@@ -20,23 +20,19 @@ Clocks (``MM_PHYSICS_CLOCK``):
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # headless; before the first ``import mujoco``
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from services.physics.settings import PhysicsSettings  # noqa: E402
-from shared import hand_model as hm  # noqa: E402
-from shared import scene as sc  # noqa: E402
-from shared.messages import (  # noqa: E402
+from services.physics.settings import PhysicsSettings
+from shared import hand_model as hm
+from shared import scene as sc
+from shared.messages import (
     HandState,
     MessageError,
     PhysicsEvent,
@@ -48,8 +44,8 @@ from shared.messages import (  # noqa: E402
     StepRequest,
     decode_joints_any,
 )
-from shared.messages.physics import ClockStats  # noqa: E402
-from shared.sim import Blowup, HandSim  # noqa: E402
+from shared.messages.physics import ClockStats
+from shared.sim import Blowup, HandSim
 
 log = logging.getLogger("mm.physics")
 

@@ -258,6 +258,7 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
         drops.drop(key, f"sequence_id {seq.sequence_id} does not match the key")
         return
     demos.add(task, seq)
+    log.info("demonstration %d for task %s (%d held)", seq.sequence_id, task, len(demos.get(task)))
 
 
 def _on_query(query: Any, worker: Worker) -> None:

@@ -41,7 +41,7 @@ def test_border_jump_and_steps(evaluations):
     assert structured["border_jump_deg"] < 4 * structured["step_median_deg"]
 
 
-def test_loo_matches_a_direct_computation(built):
+def test_loo_matches_a_direct_computation(built, small_dataset):
     m = built["paper"].manifold
     u = m.ukr
     X, Y, ids = u.X_, u.Y_, u.sequence_ids_
@@ -51,7 +51,9 @@ def test_loo_matches_a_direct_computation(built):
     F = K @ Y / K.sum(1, keepdims=True)
     direct = np.degrees(np.sqrt(np.mean((Y - F) ** 2)))
     assert E.loo_rms_deg(m) == pytest.approx(direct, rel=1e-9)
-    assert ids is not None
+    # every sample keeps the id of the sequence it came from, in dataset order
+    expected = np.concatenate([np.full(len(s), s.sequence_id) for s in small_dataset.sequences])
+    np.testing.assert_array_equal(ids, expected)
 
 
 def test_table_and_figures(evaluations, built, tmp_path):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,9 @@ from shared.messages import (
     encode_joints,
 )
 from shared.settings import BusSettings, RouterSettings, SettingsError, load
+from tests.utils import REPO
 
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "messages.md"
+DOCS = REPO / "docs" / "messages.md"
 
 
 def test_joint_vector_roundtrip_is_bit_exact_little_endian():

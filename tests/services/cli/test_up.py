@@ -158,7 +158,7 @@ def test_router_port_in_use_fails_clearly(router):
 
 
 def test_cli_help_lists_commands():
-    from services.cli import available_commands
+    from services.cli.main import available_commands
 
     proc = python_module("services.cli", "--help")
     with proc:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 import pytest
@@ -24,22 +23,31 @@ def test_a_backlog_is_skipped_to_the_newest_state(bus_session):
     settings = ControllerSettings()
     link = ZenohHandLink(bus_session, settings, DropCounter(logging.getLogger("test")))
     pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
-    time.sleep(0.3)  # let the subscription reach the router
     states = _states(6)
     for s in states:
         pub.put(s.encode())
-    deadline = time.monotonic() + 5.0
-    while link._states.qsize() < len(states) and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert link._states.wait_received(len(states), timeout_s=5.0)
     newest = link.next_state(timeout_s=1.0)
     assert newest is not None and newest.t == pytest.approx(states[-1].t)
     assert link.skipped == len(states) - 1
     assert link.next_state(timeout_s=0.05) is None  # nothing left
     # one at a time: nothing skipped
-    link.skipped = 0
+    link.start_turn()
     pub.put(states[0].encode())
+    assert link._states.wait_received(len(states) + 1, timeout_s=5.0)
     assert link.next_state(timeout_s=2.0).t == pytest.approx(states[0].t)
     assert link.skipped == 0
+    pub.undeclare()
+
+
+def test_a_bad_state_is_counted_and_skipped(bus_session):
+    settings = ControllerSettings()
+    drops = DropCounter(logging.getLogger("test"))
+    link = ZenohHandLink(bus_session, settings, drops)
+    pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
+    pub.put(b'{"t": "not a state"}')
+    assert link.next_state(timeout_s=1.0) is None
+    assert drops.total == 1
     pub.undeclare()
 
 

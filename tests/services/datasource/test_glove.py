@@ -10,8 +10,9 @@ import pytest
 
 from services.datasource import glove
 from shared import hand_model as hm
+from tests.utils import REPO
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "glove"
+EXAMPLES = REPO / "examples" / "glove"
 
 
 def _known_postures(n: int = 50, seed: int = 0) -> np.ndarray:

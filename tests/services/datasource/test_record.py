@@ -89,7 +89,7 @@ def test_bad_arguments_fail_clearly_and_write_nothing(
 ) -> None:
     out = tmp_path / "x.npz"
     res = _record(router_endpoint, "--radii", "9", "--out", str(out))
-    assert res.returncode == 2 and "outside the supported range" in res.stderr
+    assert res.returncode == 2 and "--radii: Input should be less than or equal to 4" in res.stderr
     bad_log = tmp_path / "bad.csv"
     text = (EXAMPLES / "cap-turning-r2.5.csv").read_text().splitlines()
     bad_log.write_text("\n".join(text[:10] + [text[10][:20]]) + "\n")

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
+from shared.tasks.cap_turning import TURNED_DEG
 from tests.utils import Proc
 
 STAGES = ["services", "record", "train", "baseline", "playback", "turn", "figures", "shutdown",
@@ -115,13 +116,16 @@ def test_numbers_are_finite_and_sane(results):
     assert b["loro"] and all(_finite(v) and 0 <= v < 90 for v in b["loro"].values())
     for v in b["manifold_loro"].values():
         assert v.keys() == b["loro"].keys()
-    grasped = 0
     for method, turns in results["turns"]["methods"].items():
         assert [t["true_radius_cm"] for t in turns] == list(cfg["turn_radii"])
         for t in turns:
-            if t.get("error"):
+            if method == "structured":
+                # the structured manifold grasps and turns forward every cycle at every radius
+                assert not t.get("error") and t["success"], (method, t)
+                assert all(d > TURNED_DEG for d in t["degrees_per_cycle"]), t
+            if t.get("error"):  # a paper-method failure is reported with its reason
+                assert isinstance(t["error"], str) and t["error"], t
                 continue
-            grasped += 1
             assert _finite(t["estimated_radius_cm"])
             # Every estimate is a radius the manifold was trained on or between them.
             r_lo, r_hi = min(cfg["radii"]), max(cfg["radii"])
@@ -134,7 +138,6 @@ def test_numbers_are_finite_and_sane(results):
             for c in t["cycles"]:
                 for w in (c["opposing_window_pct"], c["contact_window_pct"]):
                     assert w is None or (0 <= w[0] <= w[1] <= 100)
-    assert grasped >= 1, "the controller grasped at no radius"
     for runs in results["playback"]["models"].values():
         assert len(runs) == len(cfg["turn_radii"])
         assert all(_finite(d) for x in runs for d in x["degrees_per_cycle"])

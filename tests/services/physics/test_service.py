@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -160,18 +161,16 @@ def test_bad_payloads_keep_the_previous_target(realtime: Proc, session: zenoh.Se
 
 
 def test_watchdog_event_when_targets_stop(realtime: Proc, session: zenoh.Session) -> None:
-    events = session.declare_subscriber(keys.physics_events(), zenoh.handlers.FifoChannel(256))
+    watchdog = threading.Event()
+
+    def on_event(sample: zenoh.Sample) -> None:
+        if PhysicsEvent.decode(sample.payload.to_bytes()).event == "watchdog":
+            watchdog.set()
+
+    events = session.declare_subscriber(keys.physics_events(), on_event)
     try:
         session.put(keys.hand_target(), encode_joints(np.zeros(24)))
-        deadline = time.monotonic() + SAFETY_S
-        kinds = []
-        while time.monotonic() < deadline and "watchdog" not in kinds:
-            sample = events.try_recv()
-            if sample is None:
-                time.sleep(0.02)
-                continue
-            kinds.append(PhysicsEvent.decode(sample.payload.to_bytes()).event)
-        assert "watchdog" in kinds
+        assert watchdog.wait(SAFETY_S), "no watchdog event after the targets stopped"
     finally:
         events.undeclare()
 

@@ -13,6 +13,7 @@ import pytest
 
 from shared import keys
 from shared.messages import DemonstrationMessage, ErrorReply, TrainProgress, TrainReply
+from shared.messages.demos import DemosDone
 from tests.utils import free_port, python_module
 
 pytestmark = pytest.mark.slow
@@ -44,12 +45,18 @@ def _put(session, key: str, payload: bytes) -> None:
 class _Collector:
     def __init__(self):
         self.items: list[tuple[float, TrainProgress]] = []
-        self.lock = threading.Lock()
+        self.cond = threading.Condition()
 
     def __call__(self, sample) -> None:
         msg = TrainProgress.decode(sample.payload.to_bytes())
-        with self.lock:
+        with self.cond:
             self.items.append((time.monotonic(), msg))
+            self.cond.notify_all()
+
+    def wait_for(self, predicate, timeout_s: float) -> list[tuple[float, TrainProgress]]:
+        with self.cond:
+            assert self.cond.wait_for(lambda: predicate(self.items), timeout_s), self.items[-3:]
+            return list(self.items)
 
 
 @pytest.fixture
@@ -75,8 +82,8 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
         trainer.wait_for_line("trainer ready", timeout=60)
         assert wait_alive(bus_session, "trainer", "t1", timeout_s=10)
         progress = _Collector()
+        # declared before the request on the same session: the router has it first
         sub = bus_session.declare_subscriber(keys.TRAINER_PROGRESS, progress)
-        time.sleep(0.3)
         request = {"name": "cap-test", "method": "paper", "dataset": str(dataset_file)}
         reply, err = _get(bus_session, json.dumps(request).encode())
         assert err is None, err
@@ -88,32 +95,25 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
         assert err is None, err
         assert reply2.version == 2 and reply2.method == "structured"
         assert reply2.metrics["border_jump_deg"] * 3 < reply.metrics["border_jump_deg"]
-        time.sleep(0.3)
+        items = progress.wait_for(lambda it: [m.stage for _, m in it].count("done") == 2, 10)
         sub.undeclare()
-        with progress.lock:
-            items = list(progress.items)
         stages = [m.stage for _, m in items]
         assert stages[0] == "load" and "construct" in stages and "evaluate" in stages
         assert stages.count("done") == 2
         for job in {m.job for _, m in items}:
             fractions = [m.fraction for _, m in items if m.job == job]
             assert fractions == sorted(fractions) and fractions[-1] == 1.0
-            times = [t for t, m in items if m.job == job]
-            rate = len(times) / max(times[-1] - times[0], 0.5)
-            assert rate < 20  # "a few per second" (stage changes always pass)
+        # (the rate limit itself is tested with a fake clock: test_units.py)
         with StoreClient(url=store) as client:
             detail = client.get("cap-test", arrays=False)
             assert detail["version"] == 2 and detail["method"] == "structured"
             assert detail["periodic"] is True
             traj = client.trajectory("cap-test", radius=2.0, steps=10)
             assert traj["postures"].shape == (10, 24)
-            assert detail["metrics"]["manifold.radius_scale"] == pytest.approx(3.0)
-            # what the controller does: the stored model plus the conventions in the metrics
-            from shared.manifold import Manifold
-
-            ukr = client.load_model("cap-test", 2)
-            m = Manifold.from_ukr_and_metrics(ukr, detail["metrics"], task=detail["task"])
-            assert m.is_periodic and m.method == "structured"
+            # what the controller does: the document as uploaded, conventions included
+            m, version = client.load_manifold("cap-test")
+            assert version == 2 and m.is_periodic and m.method == "structured"
+            assert m.radius_scale == pytest.approx(3.0)
             _, postures = m.trajectory(2.0, 10)
             np.testing.assert_allclose(postures, traj["postures"], atol=1e-9)
     assert trainer.proc.returncode == 0
@@ -147,9 +147,13 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
         for s in small_dataset.sequences:
             msg = DemonstrationMessage.from_demonstration(s)
             _put(bus_session, keys.demo("cap-turning", s.sequence_id), msg.encode())
-        _put(bus_session, keys.demos_done("cap-turning"), b'{"sequences": 8}')
+        done = DemosDone(
+            task="cap-turning", sequence_ids=list(range(8)), seed=3, demonstrator_version="x",
+            summary=[],
+        )  # fmt: skip
+        _put(bus_session, keys.demos_done("cap-turning"), done.encode())
         line = trainer.wait_for_line("recording for cap-turning done", timeout=10)
-        assert "8 sequences held" in line
+        assert "8 held" in line
         reply, err = _get(bus_session, json.dumps({"name": "from-demos", "method": "paper",
                                                    "evaluate": False}).encode())  # fmt: skip
         assert err is None, err
@@ -162,7 +166,7 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
                 keys.demo("other", i),
                 bad.model_copy(update={"sequence_id": i}).encode(),
             )
-        time.sleep(0.5)
+        trainer.wait_for_line("demonstration 1 for task other (2 held)", timeout=10)
         _, err = _get(bus_session, json.dumps({"name": "y", "task": "other"}).encode(), timeout=30)
         assert err is not None and err.field == "radius_cm"
         assert "at least 2 different radii" in err.error
