@@ -13,13 +13,21 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 
 from shared import keys
 from shared.errors import InputError, ManifoldsError, UnavailableError
-from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ErrorReply, Message, MessageError
+from shared.messages import (
+    ENCODING_JOINTS,
+    ENCODING_JSON,
+    ErrorReply,
+    Message,
+    MessageError,
+    Request,
+    RequestError,
+)
 from shared.settings import BusSettings, RouterSettings, fail
 
 log = logging.getLogger("mm.bus")
@@ -305,6 +313,28 @@ class Latest:
 
 def query_payload(query: zenoh.Query) -> bytes | None:
     return query.payload.to_bytes() if query.payload is not None else None
+
+
+R = TypeVar("R", bound=Request)
+
+
+def accept(
+    query: zenoh.Query, request_type: type[R], service: str, stopping: threading.Event
+) -> R | None:
+    """The query's request decoded with its schema, or None after an error reply: a
+    refusal naming the bad field, or "the <service> is shutting down". For queryables
+    that answer later from a worker (the query is dropped here only when refused)."""
+    try:
+        request = request_type.parse(query_payload(query))
+    except RequestError as exc:
+        reply_error(query, str(exc), exc.field)
+        query.drop()
+        return None
+    if stopping.is_set():
+        reply_error(query, f"the {service} is shutting down")
+        query.drop()
+        return None
+    return request
 
 
 def serve(

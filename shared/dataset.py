@@ -20,7 +20,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ import numpy as np
 from shared.errors import InputError
 from shared.hand_model import JOINT_NAMES, N_JOINTS
 from shared.keys import DEFAULT_TASK
+from shared.util import atomic_write_bytes
 
 FORMAT = "mm-dataset"
 FORMAT_VERSION = 1
@@ -174,20 +174,7 @@ class Dataset:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (temp file in the same folder, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data = self.to_bytes()
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_write_bytes(path, self.to_bytes())
 
     @classmethod
     def from_bytes(cls, data: bytes, *, name: str = "<bytes>") -> Dataset:

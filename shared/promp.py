@@ -47,6 +47,7 @@ import numpy as np
 from shared.dataset import Dataset, Demonstration, as_demonstrations
 from shared.errors import InputError
 from shared.manifold import Manifold
+from shared.util import positive_float
 
 FORMAT = "mm-contextual-promp"
 FORMAT_VERSION = 1
@@ -80,13 +81,7 @@ def _check_int(value: Any, name: str, lo: int, hi: int | None = None) -> int:
 
 
 def _check_radius(radius_cm: Any) -> float:
-    try:
-        r = float(radius_cm)
-    except (TypeError, ValueError):
-        raise BaselineError(f"radius_cm must be a number, got {radius_cm!r}") from None
-    if not (math.isfinite(r) and r > 0):
-        raise BaselineError(f"radius_cm must be a positive finite number, got {radius_cm!r}")
-    return r
+    return positive_float(radius_cm, "radius_cm", BaselineError)
 
 
 def _gmm_class() -> type:

@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from shared.errors import InputError
 
 
 def module_exists(name: str) -> bool:
@@ -11,3 +18,34 @@ def module_exists(name: str) -> bool:
         return importlib.util.find_spec(name) is not None
     except ModuleNotFoundError:
         return False
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: a temp file in the same folder, fsync, rename.
+
+    A reader sees the old file or the new one, never a half-written one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def positive_float(value: Any, name: str, error: type[InputError] = InputError) -> float:
+    """``value`` as a positive finite float, or ``error`` naming ``name``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a number, got {value!r}", name) from None
+    if not (math.isfinite(v) and v > 0):
+        raise error(f"{name} must be a positive finite number, got {value!r}", name)
+    return v

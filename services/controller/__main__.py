@@ -26,10 +26,10 @@ from shared import keys
 from shared.bus import (
     DropCounter,
     Latest,
+    accept,
     declare_alive,
     hot_publisher,
     open_session_or_fail,
-    query_payload,
     receive_loop,
     reply_error,
     reply_json,
@@ -39,7 +39,6 @@ from shared.messages import (
     HandState,
     ManifoldAnnouncement,
     MessageError,
-    RequestError,
     encode_joints,
 )
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
@@ -166,15 +165,8 @@ class Controller:
 
     def handle(self, query: zenoh.Query) -> None:
         """Runs in the queryable loop: refuse if busy, else run the turn in a worker."""
-        try:
-            request = TurnRequest.parse(query_payload(query))
-        except RequestError as exc:
-            reply_error(query, str(exc), exc.field)
-            query.drop()
-            return
-        if self.stopping.is_set():
-            reply_error(query, "the controller is shutting down")
-            query.drop()
+        request = accept(query, TurnRequest, "controller", self.stopping)
+        if request is None:
             return
         if not self._busy.acquire(blocking=False):
             reply_error(query, f"busy: a turn is already running on hand {self.settings.hand}")

@@ -46,6 +46,7 @@ from shared.hand_model import FINGERTIPS, N_JOINTS, clamp_to_ranges
 from shared.messages import HandState, SceneDescription, StepReply
 from shared.messages.physics import MAX_STEP_TARGETS
 from shared.tasks.cap_turning import CAP_RADIUS_CM_RANGE, CYCLE_S
+from shared.util import positive_float
 
 #: fingers that oppose the thumb in the cap-turning grasp
 OPPOSING = ("ff", "mf", "rf")
@@ -113,13 +114,7 @@ class PlaybackResult:
 
 
 def _positive(value: Any, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise PlaybackError(f"{name} must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise PlaybackError(f"{name} must be a positive finite number, got {value!r}")
-    return v
+    return positive_float(value, name, PlaybackError)
 
 
 def check_cycle(postures: Any, phases: Any = None) -> tuple[np.ndarray, np.ndarray]:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from services.store import compute
+from shared import figures as shared_figures
 from shared.errors import UnavailableError
 from shared.hand_model import N_JOINTS
 
@@ -26,33 +27,8 @@ class FigureUnavailable(UnavailableError):
 
 
 def latent_png(loaded: compute.Loaded, *, title: str) -> bytes:
-    """Scatter of the latent parameters: dim 0 (time) horizontal, radius vertical (Fig. 3)."""
-    from matplotlib.figure import Figure  # imported on first use: it is slow to import
-
-    ukr, manifold = loaded.ukr, loaded.manifold
-    X = np.asarray(ukr.X_, dtype=np.float64)
-    seq = getattr(ukr, "sequence_ids_", None)
-    fig = Figure(figsize=(7, 4.2), dpi=110)
-    ax = fig.add_subplot()
-    if manifold is not None:
-        y, ylabel = np.asarray(manifold.latent_to_radius(X[:, 1])), "cap radius [cm] (latent dim 1)"
-    elif X.shape[1] >= 2:
-        y, ylabel = X[:, 1], "latent dim 1"
-    else:
-        y = np.asarray(seq, dtype=float) if seq is not None else np.zeros(len(X))
-        ylabel = "sequence id"
-    colour = np.asarray(seq, dtype=float) if seq is not None else y
-    points = ax.scatter(X[:, 0], y, c=colour, cmap="tab20", s=14, edgecolors="none")
-    if seq is not None and len(np.unique(colour)) > 1:
-        fig.colorbar(points, ax=ax, label="sequence id")
-    ax.set_xlabel("latent dim 0: time (advance in the movement)")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+    """Fig. 3 (:func:`shared.figures.latent_png`)."""
+    return shared_figures.latent_png(loaded.ukr, loaded.manifold, title=title)
 
 
 def _renderer() -> Any:

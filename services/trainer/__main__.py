@@ -27,11 +27,11 @@ from services.trainer.settings import TrainerSettings
 from shared import keys
 from shared.bus import (
     DropCounter,
+    accept,
     declare_alive,
     decode_or_drop,
     open_session_or_fail,
     put_json,
-    query_payload,
     receive_loop,
     reply_error,
     reply_json,
@@ -262,17 +262,9 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
 
 
 def _on_query(query: Any, worker: Worker) -> None:
-    try:
-        request = TrainRequest.parse(query_payload(query))
-    except RequestError as exc:
-        reply_error(query, str(exc), exc.field)
-        query.drop()
-        return
-    if worker.stopping.is_set():
-        reply_error(query, "the trainer is shutting down")
-        query.drop()
-        return
-    worker.jobs.put((query, request))
+    request = accept(query, TrainRequest, "trainer", worker.stopping)
+    if request is not None:
+        worker.jobs.put((query, request))
 
 
 if __name__ == "__main__":
