@@ -1,6 +1,9 @@
 """Opening Zenoh sessions and the small conventions every participant follows.
 
-This and the thin service entry points are the only places that import zenoh.
+This module and the thin service entry points (``services/*/__main__.py``) are the only
+places that import zenoh: sessions, liveliness, request/reply with error replies, the
+blocking receive loops (:func:`receive_loop`, :func:`serve`) and the newest-sample
+mailbox (:class:`Latest`).
 """
 
 from __future__ import annotations

@@ -60,9 +60,6 @@ class Evaluation:
     loro: dict[float, float] = field(default_factory=dict)
     per_sequence_monotonic: dict[int, bool] = field(default_factory=dict)
 
-    def table_rows(self) -> list[tuple[str, str]]:
-        return format_metrics(self.metrics)
-
 
 def loo_rms_deg(manifold: Manifold) -> float:
     """Leave-one-out reconstruction error [deg RMS per joint] of the final latent positions."""

@@ -1,8 +1,8 @@
 """The baseline of the demo report: a contextual ProMP with the cap radius as context.
 
 A reviewer's first question about Manipulation Manifolds is "what does a standard
-movement-primitive method achieve on the same task?" (see the last section of
-``/work/shared/notes/ukr-math.md``). The standard answer is a *contextual ProMP*:
+movement-primitive method achieve on the same task?". The standard answer is a
+*contextual ProMP*:
 
 1. every demonstration is **time-normalised** to phase 0..1 (its first sample is
    phase 0, its last phase 1: no temporal alignment between demonstrations);
@@ -17,21 +17,16 @@ movement-primitive method achieve on the same task?" (see the last section of
    regression); the conditional mean weights give the movement
    ``trajectory(radius_cm, steps) -> (phase, postures (steps, 24))``.
 
-:func:`leave_one_radius_out` computes the trainer's generalisation metric for it
-(``shared.evaluation.leave_one_radius_out``) the same way: without the
-sequences of an inner radius ``r``, each held-out posture is phase-aligned by
-projection onto the model's movement at radius ``r`` (the very
-:meth:`shared.manifold.Manifold.project_phase` code: a 256-point phase grid plus a
-parabolic refinement) and the RMS over postures and joints is reported [deg].
-:func:`manifold_leave_one_radius_out` gives the manifold's numbers on the same
-folds through the trainer's own ``build`` + ``evaluate``.
+The model has the ``evaluate(phase, radius_cm)`` / ``project_phase`` pair of a
+:class:`shared.manifold.Manifold` (the very ``project_phase`` code: a 256-point phase grid
+plus a parabolic refinement), so :func:`shared.evaluation.leave_one_radius_out` measures
+it exactly like the manifolds (``services/demo/baseline.py`` does, side by side).
 
 Example:
     >>> from shared.synthetic import make_dataset
     >>> ds = make_dataset(seed=0)
     >>> promp = ContextualProMP().fit(ds)
     >>> phase, q = promp.trajectory(2.25, steps=100)   # (100,), (100, 24) [rad]
-    >>> errors = leave_one_radius_out(ds)              # {2.0: ..., 2.5: ..., 3.0: ...}
 """
 
 from __future__ import annotations
@@ -40,7 +35,7 @@ import math
 import time
 import warnings
 from collections.abc import Iterable
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -55,14 +50,6 @@ FORMAT_VERSION = 1
 
 class BaselineError(InputError):
     """Bad input to the baseline; the message names the parameter."""
-
-
-class PhaseModel(Protocol):
-    """What the leave-one-radius-out metric needs of a model (a Manifold or a ProMP)."""
-
-    def evaluate(self, phase: Any, radius_cm: Any) -> np.ndarray: ...
-
-    def project_phase(self, postures: Any, radius_cm: float) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def time_normalised_phase(seq: Demonstration) -> np.ndarray:
@@ -345,6 +332,5 @@ class ContextualProMP:
 __all__ = [
     "BaselineError",
     "ContextualProMP",
-    "PhaseModel",
     "time_normalised_phase",
 ]

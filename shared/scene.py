@@ -29,7 +29,8 @@ import mujoco
 import numpy as np
 
 from shared import hand_model as hm
-from shared.tasks.cap_turning import CAMERAS, SceneParams
+# The scene's parameters are the task's (one definition); re-exported for scene users.
+from shared.tasks.cap_turning import CAMERAS, SceneError, SceneParams  # noqa: F401
 
 TIMESTEP = 0.002  # [s]
 CAP_CENTRE = np.array([0.0, 0.0, 0.20])  # [m], world frame

@@ -6,7 +6,6 @@
         created = store.upload("cap", manifold, task="cap-turning", method="paper")
         postures = store.evaluate("cap", [[0.3, 2.5]])
         latent, residuals = store.project("cap", postures)
-        model = store.load_model("cap")          # a shared.ukr.UKR
         manifold, version = store.load_manifold("cap")  # a shared.manifold.Manifold
 
 Every failure raises a :class:`StoreError` subclass whose message says what to
@@ -156,15 +155,6 @@ class StoreClient:
             params["task"] = task
         return self._request("GET", "/manifolds", params=params).json()
 
-    def list_all(self, *, task: str | None = None) -> list[dict[str, Any]]:
-        """Every manifold (latest versions), across pages."""
-        items: list[dict[str, Any]] = []
-        while True:
-            page = self.list(task=task, offset=len(items), limit=500)
-            items.extend(page["items"])
-            if not page["items"] or len(items) >= page["total"]:
-                return items
-
     def get(self, name: str, version: int | None = None, *, arrays: bool = True) -> dict[str, Any]:
         """A version as JSON (``latent``/``postures`` lists unless ``arrays=False``)."""
         params = {**self._version(version), "arrays": str(arrays).lower()}
@@ -178,12 +168,6 @@ class StoreClient:
             params=self._version(version),
             headers={"Accept": "application/octet-stream"},
         ).content
-
-    def load_model(self, name: str, version: int | None = None) -> Any:
-        """The fitted :class:`shared.ukr.UKR`."""
-        from shared.ukr import UKR
-
-        return UKR.from_bytes(self.download_model(name, version))
 
     def document(self, name: str, version: int | None = None) -> dict[str, Any]:
         """The model document exactly as uploaded (``UKR.to_dict()`` / ``Manifold.to_dict()``)."""

@@ -48,5 +48,4 @@ class ControllerSettings(MMSettings):
     track_limit: float = Field(
         default=0.1, ge=0, le=1.0, description="bound of the tracking offset per joint [rad]"
     )
-    max_cycles: int = Field(default=50, ge=1, le=10_000)
     telemetry_dir: Path = Field(default=Path("data/telemetry"))

@@ -32,10 +32,10 @@ from services.controller.settings import ControllerSettings
 from shared.construction import METHODS, PaperConfig, build
 from shared.dataset import Dataset
 from shared.scene import SceneParams
-from shared.tasks.cap_turning import TURNED_DEG
+from shared.tasks.cap_turning import TURN_RADII_CM, TURNED_DEG
 from shared.ukr import limit_blas_threads
 
-RADII = (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
+RADII = TURN_RADII_CM
 RADIUS_TOLERANCE_CM = 0.2
 DEGREES_FRACTION = 0.6
 

@@ -6,10 +6,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from shared.messages.trainer import METHODS
-from shared.tasks.cap_turning import DEFAULT_RADII_CM
+from shared.tasks.cap_turning import DEFAULT_RADII_CM, TURN_RADII_CM
 
-FULL_RADII = DEFAULT_RADII_CM  # the paper's training radii
-INTERMEDIATE_RADII = (1.75, 2.25, 2.75, 3.25)  # the paper's Fig. 4 generalisation radii
 FIG5_RADII = (2.0, 2.75)  # the paper's Fig. 5
 
 
@@ -18,10 +16,10 @@ class DemoConfig:
     out: Path = Path("report")
     quick: bool = False
     fresh: bool = False
-    radii: tuple[float, ...] = FULL_RADII
+    radii: tuple[float, ...] = DEFAULT_RADII_CM
     sequences: int = 5
     seed: int = 0
-    turn_radii: tuple[float, ...] = tuple(sorted(FULL_RADII + INTERMEDIATE_RADII))
+    turn_radii: tuple[float, ...] = TURN_RADII_CM
     cycles: int = 3
     playback_cycles: int = 2
     physics_speed: float = 4.0
@@ -48,14 +46,6 @@ class DemoConfig:
     @property
     def data_dir(self) -> Path:
         return self.out / "data"
-
-    @property
-    def dataset_path(self) -> Path:
-        return self.data_dir / "dataset.npz"
-
-    @property
-    def trained_radii(self) -> list[float]:
-        return [r for r in self.turn_radii if r in self.radii]
 
     def describe(self) -> dict:
         d = asdict(self)

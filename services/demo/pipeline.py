@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from services.demo.config import DemoConfig
+from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
 from services.demo.system import REC_HAND, TURN_HAND, DemoSystem
 from shared.errors import OperationError
@@ -243,8 +243,6 @@ class Pipeline:
         return None
 
     def stage_record(self, s: Stage) -> None:
-        import zenoh
-
         from shared import keys
         from shared.bus import query
         from shared.dataset import Dataset
@@ -262,7 +260,7 @@ class Pipeline:
             s.log(f"recording: {why}")
             got: set[str] = set()
 
-            def on_demo(sample: zenoh.Sample) -> None:
+            def on_demo(sample: Any) -> None:
                 key = str(sample.key_expr)
                 if not key.endswith("/done"):
                     got.add(key)
@@ -303,8 +301,6 @@ class Pipeline:
 
     # --- train ----------------------------------------------------------------------------------
     def stage_train(self, s: Stage) -> None:
-        import zenoh
-
         from shared import keys
         from shared.bus import query
         from shared.messages.trainer import TrainProgress, TrainReply, TrainRequest
@@ -332,7 +328,7 @@ class Pipeline:
                     s.log(f"{name} v{detail['version']}: already in the store, reused")
                     continue
 
-                def on_progress(sample: zenoh.Sample, i=i, name=name) -> None:
+                def on_progress(sample: Any, i=i, name=name) -> None:
                     try:
                         msg = TrainProgress.decode(sample.payload.to_bytes())
                     except Exception:  # noqa: BLE001 - progress is cosmetic
@@ -585,7 +581,7 @@ class Pipeline:
         k += 1
         s.update(k, steps, "Fig. 5: grasp-and-turn sequences from the telemetry")
         for method, turns in self.results["turns"]["methods"].items():
-            for r in (2.0, 2.75):
+            for r in FIG5_RADII:
                 t = next((t for t in turns if abs(t["true_radius_cm"] - r) < 1e-9), None)
                 if t is None or not t.get("telemetry"):
                     continue

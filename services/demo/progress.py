@@ -48,9 +48,6 @@ class Stage:
                 self.message = message
         self.progress.draw(self)
 
-    def say(self, message: str) -> None:
-        self.update(self.done, message=message)
-
     def log(self, text: str) -> None:
         """A permanent line above the bar (what was decided, where things are)."""
         self.progress.line(f"      {text}")

@@ -100,37 +100,15 @@ def headline(results: dict) -> tuple[list[str], list[list[str]]]:
     return headers, rows
 
 
-METRIC_ROWS = [
-    ("loo_rms_deg", "LOO reconstruction [deg RMS]", "{:.2f}"),
-    ("loro_rms_deg", "leave-one-radius-out, mean [deg RMS]", "{:.2f}"),
-    ("border_jump_deg", "border jump 100 % → 0 % [deg max]", "{:.1f}"),
-    ("step_median_deg", "median 1 % step [deg max]", "{:.2f}"),
-    ("monotonic_fraction", "sequences with monotonic time", "{:.0%}"),
-    ("monotonic_step_fraction", "forward time steps", "{:.1%}"),
-    ("train_time_s", "training time [s]", "{:.2f}"),
-    ("loro_time_s", "LORO retraining time [s]", "{:.2f}"),
-    ("n_samples", "samples", "{:.0f}"),
-    ("n_sequences", "sequences", "{:.0f}"),
-]
-
-
 def trainer_table(results: dict) -> tuple[list[str], list[list[str]]]:
-    ms = results["manifolds"]
-    methods = list(ms)
-    rows = []
-    for key, label, fmt in METRIC_ROWS:
-        rows.append([label] + [_f(ms[m]["metrics"].get(key), fmt) for m in methods])
-        if key == "loro_rms_deg":
-            ks = sorted(
-                {k for m in methods for k in ms[m]["metrics"] if k.startswith("loro_rms_deg_r")},
-                key=lambda k: float(k.removeprefix("loro_rms_deg_r")),
-            )
-            for k in ks:
-                rows.append(
-                    [f"  at r = {k.removeprefix('loro_rms_deg_r')} cm"]
-                    + [_f(ms[m]["metrics"].get(k)) for m in methods]
-                )
-    return ["metric"] + methods, rows
+    """The trainer's evaluation of each manifold, as the trainer formats it."""
+    from shared.evaluation import table_cells
+
+    methods = list(results["manifolds"])
+    labels, cells = table_cells({m: results["manifolds"][m]["metrics"] for m in methods})
+    return ["metric", *methods], [
+        [label] + [cells[label].get(m, "") for m in methods] for label in labels
+    ]
 
 
 def baseline_table(results: dict) -> tuple[list[str], list[list[str]]]:

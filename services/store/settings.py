@@ -54,10 +54,6 @@ class StoreSettings(MMSettings):
         return self
 
     @property
-    def is_sqlite(self) -> bool:
-        return str(self.database_url).startswith("sqlite")
-
-    @property
     def token_value(self) -> str | None:
         return self.token.get_secret_value() if self.token is not None else None
 

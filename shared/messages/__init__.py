@@ -6,9 +6,11 @@ Two encodings are used (docs/messages.md has the table):
   order of :data:`shared.hand_model.JOINT_NAMES` (192 bytes);
 * control and query messages: UTF-8 JSON validated by pydantic models.
 
-Every decoder raises :class:`MessageError` (a ``ValueError``) with a short
-reason; services log it, count it and drop the message. Schemas live in one
-submodule per domain and are all re-exported here.
+Every decoder raises :class:`MessageError` (an ``InputError``) with a short
+reason; services count and drop a bad message, or answer a bad request with an
+error reply naming the field. Schemas live in one submodule per domain
+(``core``, ``physics``, ``trainer``, ``demos``, ``controller``, ``store``); the
+ones most modules need are re-exported here.
 """
 
 from shared.messages.core import (

@@ -17,6 +17,10 @@ TASK = "cap-turning"
 
 #: the radii the paper recorded and the datasource records by default [cm]
 DEFAULT_RADII_CM = (1.5, 2.0, 2.5, 3.0, 3.5)
+#: the untrained radii between them that the paper's Fig. 4 shows [cm]
+INTERMEDIATE_RADII_CM = (1.75, 2.25, 2.75, 3.25)
+#: both: the nine radii a turn is judged at [cm]
+TURN_RADII_CM = tuple(sorted(DEFAULT_RADII_CM + INTERMEDIATE_RADII_CM))
 #: the radii the scripted demonstrator turns (tested) [cm]
 DEMONSTRATOR_RADIUS_RANGE_CM = (1.5, 4.0)
 #: the scripted demonstrator; recorded datasets carry it
@@ -104,7 +108,9 @@ __all__ = [
     "DEFAULT_RADII_CM",
     "DEMONSTRATOR_RADIUS_RANGE_CM",
     "DEMONSTRATOR_VERSION",
+    "INTERMEDIATE_RADII_CM",
     "TASK",
+    "TURN_RADII_CM",
     "TURNED_DEG",
     "CAP_HEIGHT_CM_RANGE",
     "CAP_RADIUS_CM_RANGE",
