@@ -29,7 +29,7 @@ ROLES = ("latent", "postures")
 
 
 class CorruptArrayError(OperationError):
-    """A stored array does not match its checksum (or its recorded shape)."""
+    """A stored array fails its checksum, or its dtype or shape is not the version's."""
 
 
 @dataclass(frozen=True)
@@ -58,22 +58,37 @@ def encode_array(role: str, array: np.ndarray) -> VersionArray:
     )
 
 
-def decode_array(row: VersionArray, *, where: str) -> np.ndarray:
-    """The stored array, after checking its checksum and size; CorruptArrayError if not."""
+def decode_array(
+    row: VersionArray, *, where: str, expected: tuple[int, ...] | None = None
+) -> np.ndarray:
+    """The stored array, after checking its checksum, dtype and size; CorruptArrayError if not.
+
+    ``expected``: the shape the version records for it. The checksum covers the bytes only,
+    so without it a recorded shape of the same size (transposed, say) would go unnoticed.
+    """
     data = bytes(row.data)
-    shape = tuple(int(s) for s in row.shape)
-    dtype = np.dtype(row.dtype)
     if checksum(data) != row.sha256:
         raise CorruptArrayError(
             f"stored array {row.role!r} of {where} fails its SHA-256 checksum "
             f"(expected {row.sha256[:12]}..., got {checksum(data)[:12]}...): the data is corrupted"
         )
-    if len(data) != int(np.prod(shape)) * dtype.itemsize:
+    if row.dtype != ARRAY_DTYPE.str:  # every array is written as <f8: another would misread it
+        raise CorruptArrayError(
+            f"stored array {row.role!r} of {where} has dtype {row.dtype!r}, not {ARRAY_DTYPE.str!r}"
+        )
+    shape = tuple(int(s) for s in row.shape)
+    size = int(np.prod(shape)) * ARRAY_DTYPE.itemsize
+    if len(data) != size:
         raise CorruptArrayError(
             f"stored array {row.role!r} of {where} has {len(data)} bytes, "
-            f"not the {int(np.prod(shape)) * dtype.itemsize} that shape {shape} needs"
+            f"not the {size} that shape {shape} needs"
         )
-    arr = np.frombuffer(data, dtype=dtype).reshape(shape).astype(np.float64)
+    if expected is not None and shape != tuple(expected):
+        raise CorruptArrayError(
+            f"stored array {row.role!r} of {where} has shape {shape}, "
+            f"not {tuple(expected)} as recorded for the version"
+        )
+    arr = np.frombuffer(data, dtype=ARRAY_DTYPE).reshape(shape).astype(np.float64)
     arr.setflags(write=False)
     return arr
 
@@ -224,7 +239,11 @@ def load_arrays(session: Session, *, row: ManifoldVersion) -> dict[str, np.ndarr
     missing = [role for role in ROLES if role not in found]
     if missing:
         raise CorruptArrayError(f"{where} has no stored {', '.join(missing)} array")
-    return {role: decode_array(found[role], where=where) for role in ROLES}
+    shapes = {
+        "latent": (row.n_samples, row.latent_dim),
+        "postures": (row.n_samples, row.posture_dim),
+    }
+    return {role: decode_array(found[role], where=where, expected=shapes[role]) for role in ROLES}
 
 
 def checksums(session: Session, *, row: ManifoldVersion) -> dict[str, str]:

@@ -467,3 +467,24 @@ def test_a_missing_array_row_is_detected(db, session, role) -> None:
         )
     with pytest.raises(crud.CorruptArrayError, match=rf"version 1 has no stored {role} array"):
         load_fresh(db, "cap", 1)
+
+
+def test_a_shape_of_the_same_size_that_is_not_the_versions_is_detected(db, session) -> None:
+    row = create(session, "cap")
+    set_array(db, row.id, "latent", shape=[2, 30])  # 60 values either way
+    with pytest.raises(crud.CorruptArrayError, match=r"'latent' .* shape \(2, 30\), not \(30, 2\)"):
+        load_fresh(db, "cap", 1)
+
+
+def test_a_dtype_other_than_little_endian_float64_is_detected(db, session) -> None:
+    row = create(session, "cap")
+    set_array(db, row.id, "postures", dtype=">f8")  # same size: would read byte-swapped values
+    with pytest.raises(crud.CorruptArrayError, match=r"'postures' .* dtype '>f8', not '<f8'"):
+        load_fresh(db, "cap", 1)
+
+
+def test_decode_array_checks_the_expected_shape_in_memory() -> None:
+    row = crud.encode_array("latent", np.arange(6.0).reshape(3, 2))
+    assert crud.decode_array(row, where="here", expected=(3, 2)).shape == (3, 2)
+    with pytest.raises(crud.CorruptArrayError, match=r"shape \(3, 2\), not \(2, 3\)"):
+        crud.decode_array(row, where="here", expected=(2, 3))
