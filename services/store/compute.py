@@ -279,13 +279,20 @@ class LRUCache:
             with self._lock:
                 if key in self._data:
                     return self._data[key]
-            value = build()
+            try:
+                value = build()
+            except BaseException:
+                with self._lock:  # a failed build leaves nothing behind
+                    if self._building.get(key) is key_lock:
+                        del self._building[key]
+                raise
             with self._lock:
                 self._data[key] = value
                 self._data.move_to_end(key)
                 while len(self._data) > self.size:
                     self._data.popitem(last=False)
-                self._building.pop(key, None)
+                if self._building.get(key) is key_lock:
+                    del self._building[key]
             return value
 
     def evict(self, match: Callable[[Hashable], bool]) -> None:
