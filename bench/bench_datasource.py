@@ -19,9 +19,9 @@ from bench.bench_physics import _free_port, _proc
 def main() -> None:
     from services.datasource import recorder as rec
     from shared import bus
-    from shared.tasks.cap_turning import DEFAULT_RADII_CM
     from shared.physics_client import PhysicsClient
     from shared.settings import BusSettings
+    from shared.tasks.cap_turning import DEFAULT_RADII_CM
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}

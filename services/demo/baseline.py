@@ -78,7 +78,9 @@ def manifold_leave_one_radius_out(
     """
 
     if method not in METHODS:
-        raise ConstructionError(f"method must be one of {', '.join(METHODS)}, got {method!r}", "method")
+        raise ConstructionError(
+            f"method must be one of {', '.join(METHODS)}, got {method!r}", "method"
+        )
     seqs = as_demonstrations(dataset)
     if len({float(s.radius_cm) for s in seqs}) < 3:
         raise DatasetError("dataset needs at least 3 radii for leave-one-radius-out")

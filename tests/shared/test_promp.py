@@ -58,7 +58,9 @@ def test_weights_equal_the_librarys(synthetic_dataset) -> None:
     )
 
 
-def test_conditioning_at_a_trained_radius_gives_its_mean_movement(synthetic_dataset, fitted) -> None:
+def test_conditioning_at_a_trained_radius_gives_its_mean_movement(
+    synthetic_dataset, fitted
+) -> None:
     for radius, seqs in synthetic_dataset.by_radius().items():
         phase, q = fitted.trajectory(radius, steps=60)
         assert q.shape == (60, 24)

@@ -10,8 +10,8 @@ import pytest
 
 from shared import hand_model as hm
 from shared import scene as sc
-from shared.tasks import cap_turning as task
 from shared.messages import physics as pm
+from shared.tasks import cap_turning as task
 
 
 def test_scene_parameters_are_applied() -> None:
