@@ -48,7 +48,7 @@ def _model_document() -> tuple[dict, np.ndarray]:
         + rng.normal(0, 0.01, (len(X), 24))
     )
     seq = np.repeat(np.arange(25), 40)
-    model = UKR(n_components=2, max_iter=0).fit(Y, X0=X, sequence_ids=seq)
+    model = UKR(n_components=2, init="given", max_iter=0).fit(Y, X0=X, sequence_ids=seq)
     return model.to_dict(), Y
 
 

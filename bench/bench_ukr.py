@@ -152,7 +152,7 @@ def run() -> list[tuple[str, str, str, str]]:
     fits = {}
     for dtype in ("float64", "float32"):
         c, t = time.thread_time(), time.perf_counter()
-        fits[dtype] = UKR(dtype=dtype).fit(Y, X0=X0, sequence_ids=ids)
+        fits[dtype] = UKR(init="given", dtype=dtype).fit(Y, X0=X0, sequence_ids=ids)
         fits[dtype + "_s"] = time.perf_counter() - t
         fits[dtype + "_cpu"] = time.thread_time() - c
     m = fits["float64"]
@@ -169,13 +169,13 @@ def run() -> list[tuple[str, str, str, str]]:
 
     rng = np.random.default_rng(1)
     Yq = Y + 0.01 * rng.normal(size=Y.shape)
-    one = [_times(lambda y=y: m.transform(y), 1, warmup=0) for y in Yq]  # 1000 postures
+    one = [_times(lambda y=y: m.transform(y), 1, warmup=0) for y in Yq[:, None, :]]  # 1000 x (1, D)
     t_one = np.array([wall[0] for wall, _ in one])
     cpu_one = np.array([cpu[0] for _, cpu in one])
     t_batch, t_batch_cpu = _times(lambda: m.transform(Yq), 5)
     Xq = m.transform(Yq)
     t_inv, t_inv_cpu = _times(lambda: m.inverse_transform(Xq), 20)
-    t_inv1, _ = _times(lambda: m.inverse_transform(Xq[0]), 200)
+    t_inv1, _ = _times(lambda: m.inverse_transform(Xq[:1]), 200)
     rows += [
         (
             "transform, one posture (1000 postures)",
@@ -200,7 +200,7 @@ def run() -> list[tuple[str, str, str, str]]:
     if threads_default and max(threads_default) > 1:
         m.set_params(blas_threads=None)  # OpenBLAS as configured
         t_one_mt = np.array(
-            [_times(lambda y=y: m.transform(y), 1, warmup=0)[0][0] for y in Yq[:300]]
+            [_times(lambda y=y: m.transform(y), 1, warmup=0)[0][0] for y in Yq[:300, None, :]]
         )
         t_batch_mt, _ = _times(lambda: m.transform(Yq), 3)
         m.set_params(blas_threads=1)

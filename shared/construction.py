@@ -216,6 +216,7 @@ def _latents_by_sequence(X: np.ndarray, ids: np.ndarray) -> dict[int, np.ndarray
 
 
 def _fit(model: UKR, Y: np.ndarray, X0: np.ndarray, ids: np.ndarray) -> UKR:
+    """Train ``model`` (constructed with ``init="given"``) from the latents ``X0``."""
     return model.fit(Y, X0=X0, sequence_ids=ids)
 
 
@@ -223,7 +224,8 @@ def fitted_without_training(
     X: np.ndarray, Y: np.ndarray, ids: np.ndarray, *, kernel: str, leave_out: int
 ) -> UKR:
     """A fitted UKR whose latent parameters are exactly ``X`` (``max_iter=0``: no training)."""
-    return UKR(kernel=kernel, leave_out=leave_out, max_iter=0).fit(Y, X0=X, sequence_ids=ids)
+    model = UKR(kernel=kernel, leave_out=leave_out, init="given", max_iter=0)
+    return model.fit(Y, X0=X, sequence_ids=ids)
 
 
 def project_sequence(
@@ -273,6 +275,7 @@ def build_paper(
         return UKR(
             kernel=cfg.kernel,
             leave_out=cfg.leave_out,
+            init="given",
             max_iter=cfg.max_iter,
             tol=cfg.tol,
             random_state=cfg.random_state,
@@ -403,6 +406,7 @@ def build_structured(
         lambda_constancy=cfg.lambda_constancy,
         constancy_dims=(RADIUS_DIM,),
         fixed_dims=(RADIUS_DIM,) if cfg.tie_radius else (),
+        init="given",
         max_iter=cfg.max_iter,
         tol=cfg.tol,
         random_state=cfg.random_state,

@@ -182,4 +182,5 @@ def fit_order_preserving(
         theta = theta0
     X = squash.to_x(params.to_x(theta))[:, None]
     # wrap the trained positions in an estimator (no further training)
-    return UKR(kernel=kernel, leave_out=leave_out, max_iter=0).fit(Y, X0=X, sequence_ids=ids)
+    model = UKR(kernel=kernel, leave_out=leave_out, init="given", max_iter=0)
+    return model.fit(Y, X0=X, sequence_ids=ids)

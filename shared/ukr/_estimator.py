@@ -1,9 +1,8 @@
-"""The :class:`UKR` estimator (scikit-learn conventions, no scikit-learn dependency)."""
+"""The :class:`UKR` estimator, a scikit-learn transformer."""
 
 from __future__ import annotations
 
 import copy
-import inspect
 import math
 from dataclasses import dataclass
 from numbers import Integral, Real
@@ -11,6 +10,15 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
+from sklearn.base import (
+    BaseEstimator,
+    ClassNamePrefixFeaturesOutMixin,
+    TransformerMixin,
+    _fit_context,
+)
+from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
 from . import _serialise
 from ._blas import limit_blas_threads
@@ -19,74 +27,24 @@ from ._mapping import _Mapping
 from ._objective import DEFAULT_PERIODIC_WIDTH, _Embedding, _Problem, wrap_periodic
 from ._penalties import constancy_penalty, order_penalty
 from ._validation import (
-    DIM_TUPLE,
-    DTYPES,
+    DIMS,
+    DTYPE,
     INITS,
-    KERNELS,
-    NONE,
-    ORDER_KINDS,
-    PERIOD_MAP,
-    POSITIVE,
-    RANDOM_STATE,
-    Interval,
-    Options,
-    StrOptions,
-    check_array,
+    KERNEL,
+    LEAVE_OUT,
+    ORDER_KIND,
+    PERIODIC,
+    PERIODIC_WIDTH,
     check_dims,
     check_periodic,
     check_periodic_width,
     check_sequence_ids,
-    validate_parameter,
 )
 
 __all__ = ["UKR"]
 
 _WIDTH_GRID = np.geomspace(0.01, 0.5, 16)  # periodic widths (fractions of the period) searched
 _N_SCALES = 24  # latent scale factors searched for a PCA / random initialisation
-
-
-class _ParamsMixin:
-    """``get_params`` / ``set_params`` / ``repr`` from the ``__init__`` signature."""
-
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [p.name for p in sig.parameters.values() if p.kind == p.KEYWORD_ONLY]
-
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Return the hyper-parameters as a dict (``deep`` is accepted for compatibility)."""
-        return {name: getattr(self, name) for name in self._param_names()}
-
-    def set_params(self, **params: Any):
-        """Set hyper-parameters (validated at the next ``fit``); returns ``self``."""
-        valid = self._param_names()
-        for name, value in params.items():
-            if name not in valid:
-                raise ValueError(
-                    f"Invalid parameter {name!r} for {type(self).__name__}; valid: {valid}"
-                )
-            setattr(self, name, value)
-        return self
-
-    def __repr__(self) -> str:
-        defaults = {
-            p.name: p.default for p in inspect.signature(type(self).__init__).parameters.values()
-        }
-
-        def is_default(value, default) -> bool:
-            try:
-                return type(value) is type(default) and bool(value == default)
-            except ValueError:  # e.g. an array
-                return False
-
-        changed = [
-            f"{k}={v!r}" for k, v in self.get_params().items() if not is_default(v, defaults[k])
-        ]
-        return f"{type(self).__name__}({', '.join(changed)})"
-
-    def _validate_params(self) -> None:
-        for name, constraints in self._parameter_constraints.items():
-            validate_parameter(name, getattr(self, name), constraints, type(self).__name__)
 
 
 @dataclass(frozen=True)
@@ -134,13 +92,39 @@ class _FitProblem:
         return cv + sum(v for v, _ in self._penalties(X)), cv
 
 
-class UKR(_ParamsMixin):
+def _is_plain_matrix(X: Any, n_cols: int) -> bool:
+    """Whether ``X`` is a finite float64 ndarray of shape ``(n >= 1, n_cols)``.
+
+    Such an input passes scikit-learn's ``check_array`` / ``validate_data(reset=False)``
+    unchanged, so ``transform`` and ``inverse_transform`` skip them for it: with
+    scikit-learn 1.9 they cost about 300 us per call on this project's machine (most of
+    it in dataframe detection), as much as projecting one posture, which the controller
+    does every step.  Every other input goes through scikit-learn's validation.
+    """
+    return (
+        type(X) is np.ndarray
+        and X.dtype == np.float64
+        and X.ndim == 2
+        and X.shape[0] >= 1
+        and X.shape[1] == n_cols
+        and bool(np.isfinite(X).all())
+    )
+
+
+class UKR(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     """Unsupervised Kernel Regression manifold (Steffen, Haschke and Ritter, IROS 2008).
 
-    Learns latent positions ``X_`` for the observed samples ``Y`` by minimising the
+    Learns latent positions ``X_`` for the observed samples by minimising the
     leave-K-out cross-validated reconstruction error of the Nadaraya-Watson mapping
     ``f(x) = sum_i y_i K(x - x_i) / sum_j K(x - x_j)`` (Eqs. (2)-(4) of the paper), with
     L-BFGS on the exact analytic gradient (:func:`shared.ukr.objective`).
+
+    A scikit-learn transformer: ``transform`` projects samples into the latent space,
+    ``inverse_transform`` is the manifold mapping ``f``, ``score`` the held-out
+    reconstruction error, so the estimator can be cloned, put in a ``Pipeline`` and
+    tuned by ``GridSearchCV``.  Names: scikit-learn's input ``X`` (n_samples,
+    n_features) holds the observed samples, which the paper and the fitted attributes
+    call ``Y`` (``Y_``); the latent positions are the paper's ``X`` (``X0``, ``X_``).
 
     Bandwidth and regularisation.  The kernel bandwidth is fixed at 1 in latent units.
     On a regular (non-periodic) latent dimension, scaling the latent positions is the
@@ -148,10 +132,11 @@ class UKR(_ParamsMixin):
     the points apart means less smoothing, pulling them together more.  Leave-K-out
     cross-validation makes both extremes expensive (without it, ``K = 0``, the error is
     minimised by collapsing the bandwidth), so the optimiser settles the scale itself.
-    The initial scale matters because the objective is not convex: a given ``X0`` is used
-    as is, and a PCA/random initialisation is rescaled by the factor (from a logarithmic
-    grid) that minimises the cross-validation error.  Fixed dimensions keep the scale the
-    caller gave them (e.g. a radius dimension in units chosen to set its smoothing).
+    The initial scale matters because the objective is not convex: a given ``X0``
+    (``init="given"``) is used as is, and a PCA/random initialisation is rescaled by the
+    factor (from a logarithmic grid) that minimises the cross-validation error.  Fixed
+    dimensions keep the scale the caller gave them (e.g. a radius dimension in units
+    chosen to set its smoothing).
 
     Periodic dimensions.  ``periodic={d: T}`` puts dimension ``d`` on a circle of period
     ``T``: the squared-distance term becomes ``(2 / s_p^2) (1 - cos(2 pi (x_i - x_j) / T))``
@@ -168,7 +153,8 @@ class UKR(_ParamsMixin):
     Parameters
     ----------
     n_components : int, default=None
-        Latent dimension ``q``; ``None`` takes it from ``X0``, or 2 when ``X0`` is not given.
+        Latent dimension ``q``; ``None`` takes it from ``X0`` with ``init="given"``,
+        else 2.
     kernel : {"gaussian", "quartic"}, default="gaussian"
         ``exp(-d/2)`` or ``(1 - d)^2`` on ``d < 1`` (finite support), ``d`` the squared
         latent distance.
@@ -199,24 +185,29 @@ class UKR(_ParamsMixin):
     fixed_dims : sequence of int, default=()
         Latent dimensions kept at their ``X0`` values during ``fit`` (L-BFGS optimises
         only the other coordinates), e.g. a radius dimension tied to the known radius of
-        each sequence.  Requires ``X0``.
-    init : {"pca", "random"}, default="pca"
-        Initialisation when ``X0`` is not given: principal components of ``Y`` (a
-        periodic dimension takes the angle of two components), or random positions;
-        whitened, then rescaled by the best factor of a grid (see above).
+        each sequence.  Requires ``init="given"``.
+    init : {"pca", "random", "given"}, default="pca"
+        Initial latent positions: principal components of the samples (a periodic
+        dimension takes the angle of two components) or random positions, whitened,
+        then rescaled by the best factor of a grid (see above); or ``"given"``: the
+        keyword argument ``X0`` of ``fit``, used at its scale.
     max_iter : int, default=200
-        Maximum number of L-BFGS iterations; 0 keeps ``X0`` (builds a model from given
-        latent positions without training, as in the paper's manual construction).
+        Maximum number of L-BFGS iterations; 0 keeps the initial positions (with
+        ``init="given"``: builds a model from given latent positions without training,
+        as in the paper's manual construction).
     tol : float, default=1e-7
         L-BFGS stops when the relative decrease of the objective, normalised by its
         initial value, falls below ``tol``.
     dtype : {"float64", "float32"}, default="float64"
-        Precision of the ``N x N`` work arrays during ``fit``.
-    random_state : int, numpy.random.Generator or None, default=None
-        Seed for ``init="random"`` (the only random step).
+        Precision of the ``N x N`` work arrays during ``fit``; inputs, fitted
+        attributes and outputs are always float64.
+    random_state : int, numpy.random.RandomState, numpy.random.Generator or None, \
+default=None
+        Seed for ``init="random"`` (the only random step); an int seeds
+        ``numpy.random.default_rng``.
     blas_threads : int or None, default=1
-        OpenBLAS threads used inside ``fit``, ``transform`` and ``inverse_transform``
-        (restored afterwards; process-wide while a call runs, see
+        OpenBLAS threads used inside ``fit``, ``transform``, ``inverse_transform`` and
+        ``score`` (restored afterwards; process-wide while a call runs, see
         :func:`shared.ukr.limit_blas_threads`).  On this project's shared 2-core machine
         two threads were several times slower than one whenever other processes were
         busy (``bench/bench_ukr.py`` reports both).  ``None`` leaves BLAS alone.
@@ -226,11 +217,14 @@ class UKR(_ParamsMixin):
     X_ : ndarray of shape (n_samples, n_components)
         Fitted latent positions (periodic coordinates in ``[0, period)``).
     Y_ : ndarray of shape (n_samples, n_features)
-        Training data.
+        Training samples (a copy of ``X`` as float64).
     sequence_ids_ : ndarray of shape (n_samples,) or None
         Sequence label of each training sample.
     n_features_in_ : int
         ``D``.
+    feature_names_in_ : ndarray of shape (n_features_in_,)
+        Column names, only when ``fit`` was given a DataFrame with string column names
+        (not stored by :meth:`to_dict`).
     n_components_ : int
         ``q``.
     latent_min_, latent_max_ : ndarray of shape (n_components,)
@@ -251,6 +245,7 @@ class UKR(_ParamsMixin):
     --------
     shared.ukr.objective : the reconstruction error and its gradient.
     shared.ukr.load : read a model written by :meth:`save`.
+    sklearn.manifold.Isomap : another non-linear embedding with ``transform``.
 
     References
     ----------
@@ -265,35 +260,37 @@ class UKR(_ParamsMixin):
     >>> rng = np.random.default_rng(0)
     >>> t = np.sort(rng.uniform(0, 3, 80))
     >>> Y = np.column_stack([np.cos(t), np.sin(t), t]) + 0.01 * rng.normal(size=(80, 3))
-    >>> model = UKR(n_components=1).fit(Y, X0=4 * t[:, None])
+    >>> model = UKR(n_components=1, init="given").fit(Y, X0=4 * t[:, None])
     >>> model.X_.shape
     (80, 1)
     >>> Y_hat = model.inverse_transform(model.X_)
     >>> bool(np.sqrt(((Y_hat - Y) ** 2).sum(1)).mean() < 0.05)
     True
-    >>> x, residual = model.transform(Y[10], return_residuals=True)
-    >>> x.shape, bool(residual < 0.05)
-    ((1,), True)
+    >>> x, residual = model.transform(Y[10:11], return_residuals=True)
+    >>> x.shape, bool(residual[0] < 0.05)
+    ((1, 1), True)
+    >>> bool(-model.score(Y) < 1e-3)  # mean squared reconstruction error per coordinate
+    True
     """
 
     _parameter_constraints: dict[str, list[Any]] = {
-        "n_components": [Interval(Integral, 1, None), NONE],
-        "kernel": [StrOptions(KERNELS)],
-        "leave_out": [Interval(Integral, 0, None)],
-        "periodic": [PERIOD_MAP, NONE],
-        "periodic_width": [POSITIVE, Options(lambda v: isinstance(v, dict), "a dict"), NONE],
-        "lambda_order": [Interval(Real, 0, None)],
-        "lambda_constancy": [Interval(Real, 0, None)],
-        "order_dims": [DIM_TUPLE, NONE],
-        "constancy_dims": [DIM_TUPLE, NONE],
-        "order_kind": [StrOptions(ORDER_KINDS)],
-        "fixed_dims": [DIM_TUPLE],
-        "init": [StrOptions(INITS)],
-        "max_iter": [Interval(Integral, 0, None)],
+        "n_components": [Interval(Integral, 1, None, closed="left"), None],
+        "kernel": KERNEL,
+        "leave_out": LEAVE_OUT,
+        "periodic": PERIODIC,
+        "periodic_width": PERIODIC_WIDTH,
+        "lambda_order": [Interval(Real, 0, None, closed="left")],
+        "lambda_constancy": [Interval(Real, 0, None, closed="left")],
+        "order_dims": [*DIMS, None],
+        "constancy_dims": [*DIMS, None],
+        "order_kind": ORDER_KIND,
+        "fixed_dims": DIMS,
+        "init": [StrOptions(set(INITS))],
+        "max_iter": [Interval(Integral, 0, None, closed="left")],
         "tol": [Interval(Real, 0, None, closed="neither")],
-        "dtype": [StrOptions(DTYPES)],
-        "random_state": [RANDOM_STATE],
-        "blas_threads": [Interval(Integral, 1, None), NONE],
+        "dtype": DTYPE,
+        "random_state": ["random_state", np.random.Generator],
+        "blas_threads": [Interval(Integral, 1, None, closed="left"), None],
     }
 
     def __init__(
@@ -314,7 +311,7 @@ class UKR(_ParamsMixin):
         max_iter: int = 200,
         tol: float = 1e-7,
         dtype: str = "float64",
-        random_state: int | np.random.Generator | None = None,
+        random_state: int | np.random.RandomState | np.random.Generator | None = None,
         blas_threads: int | None = 1,
     ):
         self.n_components = n_components
@@ -335,39 +332,75 @@ class UKR(_ParamsMixin):
         self.random_state = random_state
         self.blas_threads = blas_threads
 
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()  # a transformer (TransformerMixin)
+        # A latent-variable model: unsupervised, y is ignored (neither regressor nor
+        # classifier); the model is its training data and latents, so it must be fitted.
+        tags.target_tags.required = False
+        tags.requires_fit = True
+        # fit is a deterministic function of (X, X0, sequence_ids, parameters); the only
+        # random step, init="random", draws from random_state.
+        tags.non_deterministic = False
+        # Dense 2-D float data; NaN and infinity are rejected.
+        tags.input_tags.two_d_array = True
+        tags.input_tags.sparse = False
+        tags.input_tags.allow_nan = False
+        # Inputs are converted to float64, outputs are float64 whatever came in.
+        tags.transformer_tags.preserves_dtype = ["float64"]
+        return tags
+
     # -- fit ---------------------------------------------------------------------------------
-    def fit(self, Y, X0=None, sequence_ids=None) -> UKR:
-        """Optimise the latent positions of the samples ``Y``.
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y=None, *, X0=None, sequence_ids=None) -> UKR:
+        """Optimise the latent positions of the samples ``X``.
 
         Parameters
         ----------
-        Y : array-like of shape (n_samples, n_features)
+        X : array-like of shape (n_samples, n_features)
             Observed samples (e.g. hand postures), rows in chronological order within
             each sequence.
+        y : None
+            Ignored (unsupervised); present for scikit-learn's API.
         X0 : array-like of shape (n_samples, n_components), default=None
-            Initial latent positions, used at their given scale.  ``None``: ``init``.
+            Initial latent positions, used at their given scale; required with
+            ``init="given"`` and refused with any other ``init``.
         sequence_ids : array-like of shape (n_samples,), default=None
             Integer sequence label of each sample (leave-K-out masks and penalties act
-            within sequences); ``None`` means one single sequence.
+            within sequences); ``None`` means one single sequence.  As a per-sample fit
+            parameter it is sliced by scikit-learn's cross-validation, like ``X0``.
 
         Returns
         -------
         self : UKR
             The fitted estimator.
         """
-        self._validate_params()
         with limit_blas_threads(self.blas_threads):
-            return self._fit(Y, X0, sequence_ids)
+            return self._fit(X, X0, sequence_ids)
 
-    def _fit(self, Y, X0, sequence_ids) -> UKR:
-        Y = check_array(Y, "Y", ndim=2, min_rows=2)
+    def _fit(self, X, X0, sequence_ids) -> UKR:
+        Y = validate_data(self, X, dtype=np.float64, copy=True, ensure_min_samples=2)
         n, _ = Y.shape
         ids = check_sequence_ids(sequence_ids, n)
-        if X0 is not None:
-            X0 = check_array(X0, "X0", ndim=2)
+        if self.init == "given":
+            if X0 is None:
+                raise ValueError(
+                    "init='given' requires the keyword argument X0 of fit (initial latent "
+                    "positions, shape (n_samples, n_components))"
+                )
+            X0 = check_array(X0, dtype=np.float64, copy=True, input_name="X0")
             if X0.shape[0] != n:
-                raise ValueError(f"X0 must have {n} rows (one per sample of Y), got {X0.shape}")
+                raise ValueError(f"X0 must have {n} rows (one per sample of X), got {X0.shape}")
+        elif X0 is not None:
+            raise ValueError(
+                f"X0 was passed to fit but init={self.init!r}; X0 is used only with "
+                "init='given' (set init='given' or drop X0)"
+            )
         settings = self._resolve_settings(X0)
+        if settings.fixed_dims and self.init != "given":
+            raise ValueError(
+                f"fixed_dims={settings.fixed_dims} requires init='given' (X0 holds the values "
+                f"to keep fixed), got init={self.init!r}"
+            )
         widths = check_periodic_width(self.periodic_width, settings.periodic)
 
         def make_problem(dtype) -> _Problem:
@@ -382,11 +415,9 @@ class UKR(_ParamsMixin):
 
         problem = make_problem(np.dtype(self.dtype))
         if X0 is None:
-            if settings.fixed_dims:
-                raise ValueError("fixed_dims requires X0 (the values to keep fixed)")
             X = self._initial_latent(Y, settings, problem)
         else:
-            X = wrap_periodic(X0.copy(), settings.periodic)
+            X = wrap_periodic(X0, settings.periodic)
         widths = self._search_widths(X, settings, problem, widths)
         problem.set_embedding(self._embedding(settings, widths))
         X, n_iter, history = self._optimise(_FitProblem(problem, ids, settings, self), X, settings)
@@ -406,9 +437,24 @@ class UKR(_ParamsMixin):
         )
         return self
 
-    def fit_transform(self, Y, X0=None, sequence_ids=None) -> np.ndarray:
-        """Fit and return the fitted latent positions ``X_`` (a copy)."""
-        return self.fit(Y, X0=X0, sequence_ids=sequence_ids).X_.copy()
+    def fit_transform(self, X, y=None, *, X0=None, sequence_ids=None) -> np.ndarray:
+        """Fit, then project ``X``: the same as ``fit(X, ...).transform(X)``.
+
+        The projections are those every other sample gets from :meth:`transform`, so a
+        downstream step of a ``Pipeline`` sees the same kind of features at fit and at
+        predict time.  They are close to, but not the same as, the fitted latent
+        positions ``X_``, which minimise the leave-K-out error (each sample
+        reconstructed *without* itself) while ``transform`` minimises ``||x - f(z)||``
+        with the full mapping; use ``X_`` for the fitted positions themselves.
+
+        Parameters are those of :meth:`fit`.
+
+        Returns
+        -------
+        X_new : ndarray of shape (n_samples, n_components)
+            Latent points.
+        """
+        return self.fit(X, X0=X0, sequence_ids=sequence_ids).transform(X)
 
     def _resolve_settings(self, X0: np.ndarray | None) -> _Settings:
         if X0 is not None:
@@ -440,6 +486,11 @@ class UKR(_ParamsMixin):
         resolved = {d: (DEFAULT_PERIODIC_WIDTH if w is None else w) for d, w in widths.items()}
         return _Embedding(settings.q, settings.periodic, resolved)
 
+    def _random_generator(self):
+        if isinstance(self.random_state, np.random.Generator | np.random.RandomState):
+            return self.random_state
+        return np.random.default_rng(self.random_state)
+
     def _initial_latent(self, Y, settings: _Settings, problem: _Problem) -> np.ndarray:
         """Whitened PCA (or random) positions, rescaled by the best factor of a grid."""
         n = Y.shape[0]
@@ -450,10 +501,14 @@ class UKR(_ParamsMixin):
             needed = len(regular) + 2 * len(periodic)
             Yc = Y - Y.mean(axis=0)
             U, S, _ = np.linalg.svd(Yc, full_matrices=False)
-            if needed > len(S) or S[needed - 1] <= 1e-12 * S[0]:
+            floor = 1e-12 * S[0] if S.size else 0.0
+            if needed > len(S) or S[needed - 1] <= floor:
+                rank = int(np.count_nonzero(floor < S))
                 raise ValueError(
-                    f"init='pca' needs {needed} non-degenerate principal components of Y; "
-                    "pass X0 instead"
+                    f"init='pca' needs {needed} non-degenerate principal components of X "
+                    f"({len(regular)} regular + 2 per periodic dimension), but X with "
+                    f"{Y.shape[1]} feature(s) (shape {Y.shape}) has {rank}; use "
+                    "init='random', or init='given' with X0"
                 )
             scores = U[:, :needed] * math.sqrt(n)  # whitened principal components
             k = 0
@@ -463,7 +518,7 @@ class UKR(_ParamsMixin):
                 k += 2
             X[:, regular] = scores[:, k:]
         else:
-            rng = np.random.default_rng(self.random_state)
+            rng = self._random_generator()
             X[:, regular] = rng.normal(size=(n, len(regular)))
             for d in periodic:
                 X[:, d] = rng.uniform(0.0, periodic[d], size=n)
@@ -526,7 +581,7 @@ class UKR(_ParamsMixin):
     ):
         q = X.shape[1]
         periodic = check_periodic(self.periodic, q)
-        self._fitted_params = copy.deepcopy(self.get_params())  # what to_dict() stores
+        self._fitted_params = copy.deepcopy(self.get_params(deep=False))  # what to_dict() stores
         lo, hi = X.min(axis=0), X.max(axis=0)
         for d, period in periodic.items():
             lo[d], hi[d] = 0.0, period
@@ -551,13 +606,21 @@ class UKR(_ParamsMixin):
             latent_max=hi,
         )
 
-    def _check_is_fitted(self) -> _Mapping:
-        mapping = getattr(self, "_mapping", None)
-        if mapping is None:
-            raise NotFittedError(
-                f"This {type(self).__name__} instance is not fitted yet; call 'fit' first"
-            )
-        return mapping
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "_mapping")
+
+    def _fitted_mapping(self) -> _Mapping:
+        """The fitted mapping, or :class:`shared.ukr.NotFittedError` (scikit-learn's message)."""
+        try:
+            check_is_fitted(self)
+        except _SklearnNotFittedError as exc:
+            raise NotFittedError(str(exc)) from None
+        return self._mapping
+
+    @property
+    def _n_features_out(self) -> int:
+        """Output width for ``get_feature_names_out`` (``ukr0``, ``ukr1``, ...)."""
+        return self.n_components_
 
     # -- mapping -------------------------------------------------------------------------------
     def inverse_transform(self, X) -> np.ndarray:
@@ -565,53 +628,87 @@ class UKR(_ParamsMixin):
 
         Parameters
         ----------
-        X : array-like of shape (n_points, n_components) or (n_components,)
+        X : array-like of shape (n_points, n_components)
             Latent points; periodic coordinates may take any value.  Outside the latent
             extent the mapping is evaluated as is (Nadaraya-Watson extrapolates towards
             the nearest training samples).
 
         Returns
         -------
-        Y : ndarray of shape (n_points, n_features) or (n_features,)
+        X_original : ndarray of shape (n_points, n_features)
+            Points of the manifold in the sample space.
         """
-        mapping = self._check_is_fitted()
-        single = np.ndim(X) == 1
-        X = check_array(np.atleast_2d(X) if single else X, "X", ndim=2, n_cols=self.n_components_)
+        mapping = self._fitted_mapping()
+        if not _is_plain_matrix(X, self.n_components_):
+            X = check_array(X, dtype=np.float64, input_name="X")
+        if X.shape[1] != self.n_components_:
+            raise ValueError(
+                f"X has {X.shape[1]} latent dimension(s), but {type(self).__name__} is "
+                f"expecting {self.n_components_} (n_components_) as input"
+            )
         with limit_blas_threads(self.blas_threads):
-            out = mapping.predict(X)
-        return out[0] if single else out
+            return mapping.predict(X)
 
-    def transform(self, Y, return_residuals: bool = False):
-        """Project postures into the latent space: ``x* = argmin_x ||y - f(x)||^2``.
+    def _project(self, X) -> tuple[np.ndarray, np.ndarray]:
+        mapping = self._fitted_mapping()
+        if _is_plain_matrix(X, self.n_features_in_) and not hasattr(self, "feature_names_in_"):
+            Y = X  # what validate_data(reset=False) would return, without its overhead
+        else:
+            Y = validate_data(self, X, dtype=np.float64, reset=False)
+        with limit_blas_threads(self.blas_threads):
+            return mapping.project(Y)
 
-        Each posture starts at the latent position of its best training reconstruction
-        ``argmin_i ||y - f(x_i)||`` and is refined by projected Levenberg-Marquardt steps
-        with the analytic Jacobian, bounded to ``[latent_min_, latent_max_]`` on regular
-        dimensions (periodic coordinates are returned in ``[0, period)``).
+    def transform(self, X, *, return_residuals: bool = False):
+        """Project samples into the latent space: ``x* = argmin_x ||y - f(x)||^2``.
+
+        Each sample starts at the latent position of its best training reconstruction
+        ``argmin_i ||y - f(x_i)||`` and is refined by trust-region Newton steps with
+        the exact Hessian, bounded to ``[latent_min_, latent_max_]`` on regular
+        dimensions (periodic coordinates are returned in ``[0, period)``).  Samples are
+        projected independently; a batch of one row takes a faster scalar path.
 
         Parameters
         ----------
-        Y : array-like of shape (n_postures, n_features) or (n_features,)
-            Postures.
+        X : array-like of shape (n_samples, n_features)
+            Samples (e.g. postures); one sample is a ``(1, n_features)`` array.
         return_residuals : bool, default=False
             Also return the residuals.
 
         Returns
         -------
-        X : ndarray of shape (n_postures, n_components) or (n_components,)
+        X_new : ndarray of shape (n_samples, n_components)
             Latent points.
-        residuals : ndarray of shape (n_postures,) or float
+        residuals : ndarray of shape (n_samples,)
             Only if ``return_residuals``: the Euclidean norm ``||y - f(x*)||`` (in the
-            units of ``Y``, e.g. radians of joint angle), not divided by ``D``.
+            units of ``X``, e.g. radians of joint angle), not divided by ``D``.
         """
-        mapping = self._check_is_fitted()
-        single = np.ndim(Y) == 1
-        Y = check_array(np.atleast_2d(Y) if single else Y, "Y", ndim=2, n_cols=self.n_features_in_)
-        with limit_blas_threads(self.blas_threads):
-            X, residuals = mapping.project(Y)
-        if single:
-            X, residuals = X[0], float(residuals[0])
-        return (X, residuals) if return_residuals else X
+        latent, residuals = self._project(X)
+        return (latent, residuals) if return_residuals else latent
+
+    def score(self, X, y=None) -> float:
+        """Negative mean squared reconstruction error of ``X`` through the manifold.
+
+        Every sample is projected (:meth:`transform`) and mapped back
+        (:meth:`inverse_transform`): the score is
+        ``-(1 / (n D)) sum_n ||x_n - f(transform(x_n))||^2``, the error per coordinate
+        in squared units of ``X``.  Higher is better (0 is a perfect reconstruction), so
+        ``GridSearchCV`` without ``scoring`` selects the hyper-parameters whose manifold
+        reconstructs held-out samples best.  On the training samples it is optimistic:
+        they are part of the mapping.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Samples, e.g. held-out postures.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        score : float
+        """
+        _, residuals = self._project(X)
+        return -float(np.mean(residuals * residuals)) / self.n_features_in_
 
     # -- serialisation (format: docs/ukr.md) --------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-from shared.errors import InputError
+from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
+
+from shared.errors import InputError, ManifoldsError
 
 __all__ = ["NotFittedError", "UKRFormatError"]
 
 
-class NotFittedError(ValueError, AttributeError):
+class NotFittedError(_SklearnNotFittedError, ManifoldsError):
     """Raised when a method that needs a fitted model is called before ``fit``.
 
-    Subclasses both :class:`ValueError` and :class:`AttributeError`, like
-    scikit-learn's exception of the same name.
+    A subclass of scikit-learn's :class:`sklearn.exceptions.NotFittedError` (itself a
+    :class:`ValueError` and an :class:`AttributeError`), so scikit-learn's tools and
+    ``except`` clauses recognise it, and of the project's root
+    :class:`shared.errors.ManifoldsError`.
     """
 
 

@@ -40,15 +40,14 @@ from typing import Any
 import numpy as np
 
 from ._validation import (
-    DTYPES,
-    StrOptions,
+    DTYPE,
+    KERNEL,
+    LEAVE_OUT,
     check_array,
-    check_kernel,
-    check_leave_out,
     check_periodic,
     check_periodic_width,
     check_sequence_ids,
-    validate_parameter,
+    validate_parameter_constraints,
 )
 
 __all__ = ["objective", "objective_reference"]
@@ -345,17 +344,21 @@ class _Problem:
 # ---------------------------------------------------------------------------------------
 # Public functions
 # ---------------------------------------------------------------------------------------
-def _prepare(X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width):
+def _prepare(X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width, caller):
     Y = check_array(Y, "Y", ndim=2, min_rows=2)
     X = check_array(X, "X", ndim=2, min_rows=2)
     if X.shape[0] != Y.shape[0]:
         raise ValueError(f"X and Y must have the same number of rows, got {X.shape} and {Y.shape}")
-    kernel = check_kernel(kernel)
-    leave_out = check_leave_out(leave_out)
+    validate_parameter_constraints(
+        {"kernel": KERNEL, "leave_out": LEAVE_OUT},
+        {"kernel": kernel, "leave_out": leave_out},
+        caller_name=caller,
+    )
+    leave_out = int(leave_out)
     ids = check_sequence_ids(sequence_ids, X.shape[0])
     q = X.shape[1]
-    periodic = check_periodic(periodic, q)
-    widths = check_periodic_width(periodic_width, periodic)
+    periodic = check_periodic(periodic, q, caller)
+    widths = check_periodic_width(periodic_width, periodic, caller)
     widths = {d: (DEFAULT_PERIODIC_WIDTH if w is None else w) for d, w in widths.items()}
     return X, Y, kernel, leave_out, ids, periodic, widths
 
@@ -431,9 +434,9 @@ def objective(
     >>> grad.shape
     (30, 1)
     """
-    validate_parameter("dtype", dtype, [StrOptions(DTYPES)], owner="objective")
+    validate_parameter_constraints({"dtype": DTYPE}, {"dtype": dtype}, caller_name="objective")
     X, Y, kernel, leave_out, ids, periodic, widths = _prepare(
-        X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width
+        X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width, "objective"
     )
     problem = _Problem(
         Y,
@@ -468,7 +471,7 @@ def objective_reference(
     Parameters and returns are those of :func:`objective` (without ``dtype``).
     """
     X, Y, kernel, leave_out, ids, periodic, widths = _prepare(
-        X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width
+        X, Y, kernel, leave_out, sequence_ids, periodic, periodic_width, "objective_reference"
     )
     N, q = X.shape
     dist = np.zeros((N, N))

@@ -11,13 +11,12 @@ import numpy as np
 
 from ._objective import _Sequences
 from ._validation import (
-    ORDER_KINDS,
-    StrOptions,
+    ORDER_KIND,
     check_array,
     check_dims,
     check_periodic,
     check_sequence_ids,
-    validate_parameter,
+    validate_parameter_constraints,
 )
 
 __all__ = ["constancy_penalty", "order_penalty"]
@@ -68,9 +67,9 @@ def order_penalty(
     X = check_array(X, "X", ndim=2)
     ids = check_sequence_ids(sequence_ids, X.shape[0])
     q = X.shape[1]
-    dims = check_dims(dims, "dims", q)
-    periodic = check_periodic(periodic, q)
-    validate_parameter("kind", kind, [StrOptions(ORDER_KINDS)], owner="order_penalty")
+    dims = check_dims(dims, "dims", q, "order_penalty")
+    periodic = check_periodic(periodic, q, "order_penalty")
+    validate_parameter_constraints({"kind": ORDER_KIND}, {"kind": kind}, "order_penalty")
     seqs = _Sequences(ids, X.shape[0])
     prev, nxt = seqs.pairs_within(1)
     grad = np.zeros_like(X)
@@ -119,7 +118,7 @@ def constancy_penalty(X, sequence_ids=None, *, dims=None) -> tuple[float, np.nda
     X = check_array(X, "X", ndim=2)
     ids = check_sequence_ids(sequence_ids, X.shape[0])
     q = X.shape[1]
-    dims = tuple(range(q)) if dims is None else check_dims(dims, "dims", q)
+    dims = tuple(range(q)) if dims is None else check_dims(dims, "dims", q, "constancy_penalty")
     seqs = _Sequences(ids, X.shape[0])
     counts = np.bincount(seqs.group, minlength=seqs.n_groups)
     grad = np.zeros_like(X)

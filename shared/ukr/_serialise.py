@@ -53,7 +53,7 @@ _ZIP_MAGIC = b"PK\x03\x04"
 
 
 def _fitted(model):
-    return model._check_is_fitted()
+    return model._fitted_mapping()
 
 
 # ---------------------------------------------------------------------------------------
@@ -88,7 +88,7 @@ def _int_key_map(value: Any, name: str, *, allow_none: bool = False) -> dict[int
 def _params_from_json(params: Any, cls) -> dict[str, Any]:
     if not isinstance(params, dict):
         raise UKRFormatError("params must be an object")
-    expected = set(cls._param_names())
+    expected = set(cls._get_param_names())
     missing, unknown = sorted(expected - set(params)), sorted(set(params) - expected)
     if missing or unknown:
         raise UKRFormatError(f"params: missing {missing}, unknown {unknown}")

@@ -1,140 +1,95 @@
 """Input and hyper-parameter validation shared by the functional core and the estimator.
 
-Every check raises :class:`ValueError` (or :class:`TypeError` for a wrong type)
-whose message starts with the name of the offending parameter.
+Types and ranges are declared with scikit-learn's constraint machinery
+(:mod:`sklearn.utils._param_validation`: ``Interval``, ``StrOptions``, types, ``None``)
+and checked by :func:`~sklearn.utils._param_validation.validate_parameter_constraints`
+(the estimator does it through ``_parameter_constraints`` and ``_fit_context``).  A bad
+value raises :class:`~sklearn.utils._param_validation.InvalidParameterError` (a
+``ValueError`` and a ``TypeError``) with scikit-learn's message
+``The 'name' parameter of caller must be ... Got ... instead.``
+
+What scikit-learn has no constraint for is checked by the functions below, in the same
+message form: the entries of a ``{dim: period}`` or ``{dim: width}`` dict, latent
+dimension indices (which also depend on the latent dimension ``q``, known only at fit
+time) and integer sequence labels.  :func:`check_array` converts the arrays of the
+functional core (``objective``, the penalties) and names the offending argument; the
+estimator's own inputs go through scikit-learn's ``validate_data`` / ``check_array``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
+from sklearn.utils._param_validation import (
+    Interval,
+    InvalidParameterError,
+    StrOptions,
+    validate_parameter_constraints,
+)
+
+__all__ = [
+    "DIMS",
+    "DTYPE",
+    "INITS",
+    "KERNEL",
+    "LEAVE_OUT",
+    "ORDER_KIND",
+    "PERIODIC",
+    "PERIODIC_WIDTH",
+    "check_array",
+    "check_dims",
+    "check_periodic",
+    "check_periodic_width",
+    "check_sequence_ids",
+    "validate_parameter_constraints",
+]
 
 KERNELS = ("gaussian", "quartic")
 ORDER_KINDS = ("one_sided", "uniform")
 DTYPES = ("float64", "float32")
-INITS = ("pca", "random")
+INITS = ("pca", "random", "given")
+
+# Constraint lists in scikit-learn's format, shared by the estimator and the functions.
+KERNEL = [StrOptions(set(KERNELS))]
+LEAVE_OUT = [Interval(Integral, 0, None, closed="left")]
+PERIODIC = [dict, None]  # entries: check_periodic
+PERIODIC_WIDTH = [Interval(Real, 0, None, closed="neither"), dict, None]  # check_periodic_width
+ORDER_KIND = [StrOptions(set(ORDER_KINDS))]
+DTYPE = [StrOptions(set(DTYPES))]
+DIMS = ["array-like"]  # entries: check_dims
+
+_PERIOD_MAP = "a dict {latent dimension (int >= 0): period (finite float > 0)}"
+_WIDTH_MAP = "a dict {periodic dimension: width (finite float > 0) or None}"
+_DIM_SEQUENCE = "a sequence of distinct latent dimensions (ints >= 0)"
 
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, Integral) and not isinstance(value, bool)
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, Real) and not isinstance(value, bool)
-
-
-class Interval:
-    """A numeric range constraint, e.g. ``Interval(Integral, 0, None)`` for ``>= 0``."""
-
-    def __init__(self, kind: type, low: float | None, high: float | None, *, closed: str = "both"):
-        self.kind = kind
-        self.low = low
-        self.high = high
-        self.closed = closed
-
-    def is_satisfied_by(self, value: Any) -> bool:
-        if self.kind is Integral:
-            if not _is_int(value):
-                return False
-        elif not _is_real(value) or not math.isfinite(float(value)):
-            return False
-        left_closed = self.closed in ("both", "left")
-        right_closed = self.closed in ("both", "right")
-        if self.low is not None and (value < self.low or (not left_closed and value == self.low)):
-            return False
-        return not (
-            self.high is not None
-            and (value > self.high or (not right_closed and value == self.high))
-        )
-
-    def __str__(self) -> str:
-        kind = "an int" if self.kind is Integral else "a finite float"
-        lo = "-inf" if self.low is None else repr(self.low)
-        hi = "inf" if self.high is None else repr(self.high)
-        left = "[" if self.closed in ("both", "left") and self.low is not None else "("
-        right = "]" if self.closed in ("both", "right") and self.high is not None else ")"
-        return f"{kind} in the range {left}{lo}, {hi}{right}"
-
-
-class StrOptions:
-    """A string constraint: one of a fixed set of options."""
-
-    def __init__(self, options: tuple[str, ...]):
-        self.options = options
-
-    def is_satisfied_by(self, value: Any) -> bool:
-        return isinstance(value, str) and value in self.options
-
-    def __str__(self) -> str:
-        return "a str among " + "{" + ", ".join(repr(o) for o in self.options) + "}"
-
-
-class Options:
-    """Any of a few plain constants (``None``) or types, described by ``text``."""
-
-    def __init__(self, predicate: Any, text: str):
-        self.predicate = predicate
-        self.text = text
-
-    def is_satisfied_by(self, value: Any) -> bool:
-        return bool(self.predicate(value))
-
-    def __str__(self) -> str:
-        return self.text
-
-
-NONE = Options(lambda v: v is None, "None")
-
-
-def _is_dim_tuple(value: Any) -> bool:
-    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
-        return False
-    try:
-        items = list(value)
-    except TypeError:
-        return False
-    return all(_is_int(v) and v >= 0 for v in items) and len(set(items)) == len(items)
-
-
-def _is_period_map(value: Any) -> bool:
-    return isinstance(value, Mapping) and all(
-        _is_int(k) and k >= 0 and _is_real(v) and math.isfinite(float(v)) and v > 0
-        for k, v in value.items()
+def _is_positive(value: Any) -> bool:
+    return (
+        isinstance(value, Real)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+        and value > 0
     )
 
 
-DIM_TUPLE = Options(_is_dim_tuple, "a sequence of distinct non-negative ints")
-PERIOD_MAP = Options(_is_period_map, "a mapping {latent_dim (int >= 0): period (float > 0)}")
-POSITIVE = Interval(Real, 0, None, closed="neither")
-RANDOM_STATE = Options(
-    lambda v: v is None or _is_int(v) or isinstance(v, np.random.Generator),
-    "None, an int or a numpy.random.Generator",
-)
+def _invalid(name: str, caller: str, allowed: str, value: Any) -> InvalidParameterError:
+    return InvalidParameterError(
+        f"The {name!r} parameter of {caller} must be {allowed}. Got {value!r} instead."
+    )
 
 
-def validate_parameter(name: str, value: Any, constraints: list[Any], owner: str = "UKR") -> None:
-    """Raise ``ValueError`` naming ``name`` unless ``value`` satisfies one of ``constraints``."""
-    if any(c.is_satisfied_by(value) for c in constraints):
-        return
-    if len(constraints) == 1:
-        allowed = str(constraints[0])
-    else:
-        allowed = ", ".join(str(c) for c in constraints[:-1]) + " or " + str(constraints[-1])
-    raise ValueError(f"The {name!r} parameter of {owner} must be {allowed}. Got {value!r} instead.")
-
-
-def check_kernel(kernel: Any) -> str:
-    validate_parameter("kernel", kernel, [StrOptions(KERNELS)], owner="objective")
-    return kernel
-
-
-def check_leave_out(leave_out: Any) -> int:
-    validate_parameter("leave_out", leave_out, [Interval(Integral, 0, None)], owner="objective")
-    return int(leave_out)
+def _out_of_range(name: str, caller: str, bad: list[int], q: int) -> InvalidParameterError:
+    return InvalidParameterError(
+        f"The {name!r} parameter of {caller} refers to latent dimension(s) {bad}, "
+        f"but the latent space has {q} dimension(s) (q = {q})."
+    )
 
 
 def check_array(
@@ -182,41 +137,48 @@ def check_sequence_ids(sequence_ids: Any, n_samples: int) -> np.ndarray | None:
     return arr.astype(np.int64)
 
 
-def check_dims(value: Any, name: str, q: int) -> tuple[int, ...]:
+def check_dims(value: Any, name: str, q: int, caller: str = "UKR") -> tuple[int, ...]:
     """Validate a sequence of latent dimension indices against ``q``."""
-    validate_parameter(name, value, [DIM_TUPLE])
-    dims = tuple(int(v) for v in value)
+    validate_parameter_constraints({name: DIMS}, {name: value}, caller_name=caller)
+    items = list(np.asarray(value).ravel()) if isinstance(value, np.ndarray) else list(value)
+    if not all(_is_int(v) and v >= 0 for v in items) or len(set(items)) != len(items):
+        raise _invalid(name, caller, _DIM_SEQUENCE, value)
+    dims = tuple(int(v) for v in items)
     bad = [d for d in dims if d >= q]
     if bad:
-        raise ValueError(f"{name} refers to latent dimension(s) {bad}, but q = {q}")
+        raise _out_of_range(name, caller, bad, q)
     return dims
 
 
-def check_periodic(periodic: Any, q: int) -> dict[int, float]:
-    """Validate a ``{dim: period}`` mapping (or ``None``) against ``q``."""
-    validate_parameter("periodic", periodic, [PERIOD_MAP, NONE])
+def check_periodic(periodic: Any, q: int, caller: str = "UKR") -> dict[int, float]:
+    """Validate a ``{dim: period}`` dict (or ``None``) against ``q``."""
+    validate_parameter_constraints({"periodic": PERIODIC}, {"periodic": periodic}, caller)
     if not periodic:
         return {}
+    if not all(_is_int(k) and k >= 0 and _is_positive(v) for k, v in periodic.items()):
+        raise _invalid("periodic", caller, _PERIOD_MAP, periodic)
     out = {int(k): float(v) for k, v in periodic.items()}
     bad = [d for d in out if d >= q]
     if bad:
-        raise ValueError(f"periodic refers to latent dimension(s) {bad}, but q = {q}")
+        raise _out_of_range("periodic", caller, bad, q)
     return out
 
 
-def check_periodic_width(width: Any, periodic: dict[int, float]) -> dict[int, float | None]:
-    """Resolve ``periodic_width`` (float, mapping or None) to ``{dim: width or None}``."""
-    width_map = Options(
-        lambda v: (
-            isinstance(v, Mapping)
-            and all(_is_int(k) and (x is None or POSITIVE.is_satisfied_by(x)) for k, x in v.items())
-        ),
-        "a mapping {periodic_dim: width > 0}",
+def check_periodic_width(
+    width: Any, periodic: dict[int, float], caller: str = "UKR"
+) -> dict[int, float | None]:
+    """Resolve ``periodic_width`` (float, dict or None) to ``{dim: width or None}``."""
+    validate_parameter_constraints(
+        {"periodic_width": PERIODIC_WIDTH}, {"periodic_width": width}, caller
     )
-    validate_parameter("periodic_width", width, [POSITIVE, width_map, NONE])
-    if width is None or _is_real(width):
+    if width is None or not isinstance(width, dict):
         return {d: (None if width is None else float(width)) for d in periodic}
+    if not all(_is_int(k) and (w is None or _is_positive(w)) for k, w in width.items()):
+        raise _invalid("periodic_width", caller, _WIDTH_MAP, width)
     extra = sorted(set(width) - set(periodic))
     if extra:
-        raise ValueError(f"periodic_width has entries for non-periodic dimension(s) {extra}")
+        raise InvalidParameterError(
+            f"The 'periodic_width' parameter of {caller} has entries for non-periodic "
+            f"dimension(s) {extra} (periodic: {sorted(periodic)})."
+        )
     return {d: (None if width.get(d) is None else float(width[d])) for d in periodic}

@@ -40,7 +40,7 @@ def test_paper_projection_synchronises_in_time(small_dataset):
     from shared.ukr import UKR
 
     s0, s1 = small_dataset.sequences[0], small_dataset.sequences[1]
-    m = UKR(max_iter=50).fit(
+    m = UKR(init="given", max_iter=50).fit(
         s0.postures, X0=np.linspace(0, 10, len(s0))[:, None], sequence_ids=np.zeros(len(s0))
     )
     x = C.project_sequence(m, s1.postures, 0.3)[:, 0]

@@ -46,7 +46,7 @@ def make_model(
     from shared.ukr import UKR
 
     X, Y, seq = synthetic_data(steps, radii, seed)
-    ukr = UKR(n_components=2, max_iter=0, periodic={0: 1.0} if periodic else None)
+    ukr = UKR(n_components=2, init="given", max_iter=0, periodic={0: 1.0} if periodic else None)
     return ukr.fit(Y, X0=X, sequence_ids=seq)
 
 

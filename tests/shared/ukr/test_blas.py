@@ -45,8 +45,10 @@ def test_estimator_restores_the_thread_count():
     before = _counts()
     Y = np.random.default_rng(0).normal(size=(30, 3))
     model = UKR(n_components=1, max_iter=3).fit(Y)
-    model.transform(Y[0])
+    model.transform(Y[:1])
+    model.transform(Y)
     model.inverse_transform(model.X_)
+    model.score(Y)
     assert _counts() == before
 
 

@@ -199,7 +199,7 @@ def test_gaussian_far_sample_is_exact(rng):
         (dict(kernel="cubic"), "kernel"),
         (dict(leave_out=-1), "leave_out"),
         (dict(leave_out=1.5), "leave_out"),
-        (dict(leave_out=True), "leave_out"),
+        (dict(leave_out="1"), "The 'leave_out' parameter of objective must be an int"),
         (dict(sequence_ids=np.zeros(5)), "sequence_ids"),
         (dict(sequence_ids=np.full(28, 0.5)), "sequence_ids"),
         (dict(sequence_ids=np.array(["a"] * 28)), "sequence_ids"),

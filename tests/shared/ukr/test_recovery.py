@@ -30,7 +30,7 @@ def test_curve_order_is_recovered(seed, leave_out):
     data = toy_sequences(6, 40, 24, warp=0.9, jitter=0.15, noise=0.03, seed=seed)
     X0 = 10.0 * data.tau[:, None]
     rho0 = spearmanr(X0[:, 0], data.t).statistic
-    model = UKR(n_components=1, leave_out=leave_out).fit(
+    model = UKR(n_components=1, init="given", leave_out=leave_out).fit(
         data.Y, X0=X0, sequence_ids=data.sequence_ids
     )
     rho = spearmanr(model.X_[:, 0], data.t).statistic
@@ -44,7 +44,7 @@ def test_curve_order_is_recovered(seed, leave_out):
 def test_periodic_loop_order_is_recovered(seed, kernel):
     data = toy_sequences(6, 40, 24, periodic=True, warp=0.9, noise=0.03, seed=seed)
     X0 = data.tau[:, None]
-    model = UKR(n_components=1, kernel=kernel, periodic={0: 1.0}).fit(
+    model = UKR(n_components=1, init="given", kernel=kernel, periodic={0: 1.0}).fit(
         data.Y, X0=X0, sequence_ids=data.sequence_ids
     )
     assert circular_rank_correlation(X0[:, 0], data.t) < 0.99
@@ -67,7 +67,7 @@ def test_two_dimensional_manifold_with_a_tied_radius():
     """The trainer's set-up: time free, radius tied to each sequence's known radius."""
     data = toy_sequences(10, 30, 24, radii=(1.5, 2.0, 2.5, 3.0, 3.5), warp=0.9, noise=0.03, seed=4)
     X0 = np.column_stack([10.0 * data.tau, 4.0 * (data.r - 1.5)])
-    model = UKR(fixed_dims=(1,)).fit(data.Y, X0=X0, sequence_ids=data.sequence_ids)
+    model = UKR(init="given", fixed_dims=(1,)).fit(data.Y, X0=X0, sequence_ids=data.sequence_ids)
     assert spearmanr(X0[:, 0], data.t).statistic < 0.985
     assert spearmanr(model.X_[:, 0], data.t).statistic > 0.99
     np.testing.assert_array_equal(model.X_[:, 1], X0[:, 1])

@@ -18,10 +18,10 @@ def model(request) -> UKR:
     if request.param == "sequences":
         data = toy_sequences(4, 20, 6, radii=(0.0, 1.0), noise=0.02, seed=1)
         X0 = np.column_stack([8 * data.tau, 3 * data.r])
-        est = UKR(leave_out=2, lambda_constancy=0.01, fixed_dims=(1,), max_iter=20)
+        est = UKR(init="given", leave_out=2, lambda_constancy=0.01, fixed_dims=(1,), max_iter=20)
         return est.fit(data.Y, X0=X0, sequence_ids=data.sequence_ids)
     data = toy_sequences(3, 20, 5, periodic=True, noise=0.02, seed=2)
-    est = UKR(kernel="quartic", periodic={0: 1.0}, max_iter=20)
+    est = UKR(init="given", kernel="quartic", periodic={0: 1.0}, max_iter=20)
     return est.fit(data.Y, X0=data.tau[:, None])
 
 
@@ -45,7 +45,7 @@ def _assert_same_model(a: UKR, b: UKR) -> None:
     xb, rb = b.transform(Yq, return_residuals=True)
     np.testing.assert_array_equal(xa, xb)
     np.testing.assert_array_equal(ra, rb)
-    np.testing.assert_array_equal(a.transform(Yq[0]), b.transform(Yq[0]))
+    np.testing.assert_array_equal(a.transform(Yq[:1]), b.transform(Yq[:1]))  # scalar path
 
 
 def _is_plain(value) -> bool:
@@ -219,10 +219,28 @@ def test_parameters_are_stored_as_fitted(model):
 
 def test_auto_width_entries_survive_the_round_trip():
     data = toy_sequences(2, 20, 4, periodic=True, noise=0.02, seed=3)
-    est = UKR(periodic={0: 1.0}, periodic_width={0: None}, max_iter=0)
+    est = UKR(init="given", periodic={0: 1.0}, periodic_width={0: None}, max_iter=0)
     model = est.fit(data.Y, X0=data.tau[:, None])
     d = json.loads(json.dumps(model.to_dict()))
     assert d["params"]["periodic_width"] == {"0": None}
     restored = UKR.from_dict(d)
     assert restored.periodic_width == {0: None}
     assert restored.periodic_width_ == model.periodic_width_
+
+
+def test_params_round_trip_with_init_given(model):
+    d = json.loads(json.dumps(model.to_dict()))
+    assert d["params"]["init"] == "given"
+    assert set(d["params"]) == set(UKR().get_params())  # every __init__ argument
+    assert UKR.from_dict(d).get_params() == model.get_params()
+
+
+def test_documents_written_before_init_given_still_load(model):
+    """Version-1 files fitted from X0 before init="given" existed say init="pca"."""
+    d = json.loads(json.dumps(model.to_dict()))
+    d["params"]["init"] = "pca"  # even with fixed_dims: the rule is checked by fit only
+    old = UKR.from_dict(d)
+    assert old.init == "pca"
+    np.testing.assert_array_equal(
+        old.inverse_transform(model.X_), model.inverse_transform(model.X_)
+    )
