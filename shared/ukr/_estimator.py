@@ -622,6 +622,21 @@ default=None
         """Output width for ``get_feature_names_out`` (``ukr0``, ``ukr1``, ...)."""
         return self.n_components_
 
+    def get_feature_names_out(self, input_features=None) -> np.ndarray:
+        """Names of the latent dimensions: ``ukr0``, ``ukr1``, ...
+
+        Parameters
+        ----------
+        input_features : array-like of str or None, default=None
+            Only checked against ``feature_names_in_`` / ``n_features_in_``.
+
+        Returns
+        -------
+        feature_names_out : ndarray of str objects of shape (n_components_,)
+        """
+        self._fitted_mapping()  # shared.ukr.NotFittedError before fit
+        return super().get_feature_names_out(input_features)
+
     # -- mapping -------------------------------------------------------------------------------
     def inverse_transform(self, X) -> np.ndarray:
         """The manifold mapping ``f(x)`` of Eq. (2) (no leave-out) for latent points.
