@@ -103,6 +103,20 @@ def recorded_dataset():
 
 
 @pytest.fixture(scope="session")
+def default_dataset():
+    """The project's default dataset (the datasource's defaults: 5 sequences for each of
+    the default radii, seed 0), recorded with the scripted demonstrator through the
+    physics logic in this process. Slow: about 150 s of CPU on the project's 2-core
+    machine (25 sequences plus the retried ones, ~6 s per attempt)."""
+    from services.datasource.local import LocalPhysics
+    from services.datasource.recorder import record_dataset
+    from shared.tasks.cap_turning import DEFAULT_RADII_CM
+
+    dataset, _ = record_dataset(LocalPhysics(), list(DEFAULT_RADII_CM), sequences=5, seed=0)
+    return dataset
+
+
+@pytest.fixture(scope="session")
 def structured_manifold(recorded_dataset):
     """The structured manifold of ``recorded_dataset``."""
     from shared.construction import build

@@ -118,3 +118,76 @@ def test_pipeline_passes_a_given_initialisation(toy):
     pipe = make_pipeline(StandardScaler(), UKR(init="given", fixed_dims=(1,), max_iter=10))
     pipe.fit(toy.Y, ukr__X0=X0, ukr__sequence_ids=toy.sequence_ids)
     np.testing.assert_array_equal(pipe[-1].X_[:, 1], X0[:, 1])
+
+
+def _structured_inputs(sequences, radius_scale):
+    """Postures, sequence ids and the structured construction's initialisation: phase in
+    sample order over one period, radius at its known (scaled) value."""
+    Y = np.vstack([s.postures for s in sequences])
+    ids = np.concatenate([np.full(len(s), s.sequence_id) for s in sequences])
+    X0 = np.vstack(
+        [
+            np.column_stack(
+                [np.arange(len(s)) / len(s), np.full(len(s), radius_scale * s.radius_cm)]
+            )
+            for s in sequences
+        ]
+    )
+    return Y, ids, X0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)  # includes recording default_dataset: ~150 s CPU on this machine
+def test_grid_search_selects_the_regularisation_on_held_out_sequences(default_dataset):
+    """GridSearchCV over periodic_width x leave_out with sequence-aware folds.
+
+    Measured on the default dataset (20 sequences, 777 postures for the search; one
+    sequence per radius, 187 postures, held out of it): cross-validated scores
+    -9.9e-4 (w=0.01, K=1, best) to -1.27e-3 (w=0.04, K=1, worst), i.e. RMS errors of
+    0.031 and 0.036 rad per joint; the refit best model reconstructs the held-out
+    sequences with -score = 5.5e-4 (0.023 rad, 1.3 deg RMS per joint), against a
+    per-joint variance of 0.025 rad^2 of those postures.
+    """
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    from shared.construction import default_radius_scale
+
+    groups = default_dataset.by_radius()
+    held_out = [seqs[-1] for seqs in groups.values()]
+    searched = [s for seqs in groups.values() for s in seqs[:-1]]
+    scale = default_radius_scale(default_dataset.radii)
+    Y, ids, X0 = _structured_inputs(searched, scale)
+    Y_test, _, _ = _structured_inputs(held_out, scale)
+
+    est = UKR(  # the structured construction's set-up, with fewer iterations
+        init="given",
+        periodic={0: 1.0},
+        fixed_dims=(1,),
+        lambda_order=0.1,
+        order_kind="uniform",
+        max_iter=50,
+    )
+    grid = {"periodic_width": [0.01, 0.04], "leave_out": [1, 3]}
+    search = GridSearchCV(est, grid, cv=GroupKFold(n_splits=4))
+    search.fit(Y, groups=ids, X0=X0, sequence_ids=ids)  # X0 and sequence_ids are sliced
+
+    results = search.cv_results_
+    assert search.best_params_ in results["params"]
+    assert search.best_params_["periodic_width"] in grid["periodic_width"]
+    assert search.best_params_["leave_out"] in grid["leave_out"]
+    scores = results["mean_test_score"]
+    best, worst = int(np.argmax(scores)), int(np.argmin(scores))
+    assert search.best_score_ == scores[best] < 0
+    assert scores[best] > 0.9 * scores[worst]  # at least 10 % lower error than the worst
+    folds = np.array([results[f"split{k}_test_score"] for k in range(4)])
+    assert np.sum(folds[:, best] > folds[:, worst]) >= 3  # and in most folds, not one
+
+    model = search.best_estimator_
+    assert model.get_params()["periodic_width"] == search.best_params_["periodic_width"]
+    assert model.n_features_in_ == Y.shape[1] and len(model.X_) == len(Y)  # refit on all 20
+    error = -model.score(Y_test)
+    assert error < 1e-3  # measured 5.5e-4
+    assert error < 0.05 * Y_test.var(axis=0).mean()
+    worst_model = clone(est).set_params(**results["params"][worst])
+    worst_model.fit(Y, X0=X0, sequence_ids=ids)
+    assert error < -worst_model.score(Y_test)  # the choice carries over to new sequences
