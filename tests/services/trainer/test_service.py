@@ -13,6 +13,7 @@ import pytest
 
 from shared import keys
 from shared.messages import DemonstrationMessage, ErrorReply, TrainProgress, TrainReply
+from shared.messages.demos import DemosDone
 from tests.utils import free_port, python_module
 
 pytestmark = pytest.mark.slow
@@ -107,13 +108,11 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
             assert detail["periodic"] is True
             traj = client.trajectory("cap-test", radius=2.0, steps=10)
             assert traj["postures"].shape == (10, 24)
-            assert detail["metrics"]["manifold.radius_scale"] == pytest.approx(3.0)
-            # what the controller does: the stored model plus the conventions in the metrics
-            from shared.manifold import Manifold
-
-            ukr = client.load_model("cap-test", 2)
-            m = Manifold.from_ukr_and_metrics(ukr, detail["metrics"], task=detail["task"])
-            assert m.is_periodic and m.method == "structured"
+            assert not any(k.startswith("manifold.") for k in detail["metrics"])
+            # what the controller does: the stored document, conventions and all
+            m, version = client.load_manifold("cap-test", 2)
+            assert version == 2 and m.radius_scale == pytest.approx(3.0)
+            assert m.is_periodic and m.method == "structured" and m.task == detail["task"]
             _, postures = m.trajectory(2.0, 10)
             np.testing.assert_allclose(postures, traj["postures"], atol=1e-9)
     assert trainer.proc.returncode == 0
@@ -147,9 +146,16 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
         for s in small_dataset.sequences:
             msg = DemonstrationMessage.from_demonstration(s)
             _put(bus_session, keys.demo("cap-turning", s.sequence_id), msg.encode())
-        _put(bus_session, keys.demos_done("cap-turning"), b'{"sequences": 8}')
+        done = DemosDone(
+            task="cap-turning",
+            sequence_ids=[s.sequence_id for s in small_dataset.sequences],
+            seed=small_dataset.seed,
+            demonstrator_version=small_dataset.demonstrator_version,
+            summary=[],
+        )
+        _put(bus_session, keys.demos_done("cap-turning"), done.encode())
         line = trainer.wait_for_line("recording for cap-turning done", timeout=10)
-        assert "8 sequences held" in line
+        assert "done: 8 sequences" in line and "; 8 held" in line
         reply, err = _get(bus_session, json.dumps({"name": "from-demos", "method": "paper",
                                                    "evaluate": False}).encode())  # fmt: skip
         assert err is None, err
