@@ -7,7 +7,8 @@ periodic latent dimensions and structural penalties for sequences:
 * :func:`objective` - the leave-K-out reconstruction error and its exact gradient
   (:func:`objective_reference` is the plain implementation it is checked against);
 * :func:`order_penalty`, :func:`constancy_penalty` - structural penalties;
-* :class:`UKR` - the estimator (``fit`` / ``transform`` / ``inverse_transform``);
+* :class:`UKR` - the estimator, a scikit-learn transformer (``fit`` / ``transform`` /
+  ``inverse_transform`` / ``score``; ``init="given"`` with ``fit(X, X0=...)``);
 * :func:`load` and the ``UKR`` methods ``save`` / ``to_dict`` / ``to_bytes`` - the
   ``mm-ukr`` file format (``docs/ukr.md``), with :class:`UKRFormatError` on bad input;
 * :func:`limit_blas_threads` - run numpy's BLAS on fewer threads for a block of code.
