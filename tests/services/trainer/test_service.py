@@ -110,10 +110,11 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
             assert detail["periodic"] is True
             traj = client.trajectory("cap-test", radius=2.0, steps=10)
             assert traj["postures"].shape == (10, 24)
-            # what the controller does: the document as uploaded, conventions included
-            m, version = client.load_manifold("cap-test")
-            assert version == 2 and m.is_periodic and m.method == "structured"
-            assert m.radius_scale == pytest.approx(3.0)
+            assert not any(k.startswith("manifold.") for k in detail["metrics"])
+            # what the controller does: the stored document, conventions and all
+            m, version = client.load_manifold("cap-test", 2)
+            assert version == 2 and m.radius_scale == pytest.approx(3.0)
+            assert m.is_periodic and m.method == "structured" and m.task == detail["task"]
             _, postures = m.trajectory(2.0, 10)
             np.testing.assert_allclose(postures, traj["postures"], atol=1e-9)
     assert trainer.proc.returncode == 0
@@ -148,12 +149,15 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
             msg = DemonstrationMessage.from_demonstration(s)
             _put(bus_session, keys.demo("cap-turning", s.sequence_id), msg.encode())
         done = DemosDone(
-            task="cap-turning", sequence_ids=list(range(8)), seed=3, demonstrator_version="x",
+            task="cap-turning",
+            sequence_ids=[s.sequence_id for s in small_dataset.sequences],
+            seed=small_dataset.seed,
+            demonstrator_version=small_dataset.demonstrator_version,
             summary=[],
-        )  # fmt: skip
+        )
         _put(bus_session, keys.demos_done("cap-turning"), done.encode())
         line = trainer.wait_for_line("recording for cap-turning done", timeout=10)
-        assert "8 held" in line
+        assert "done: 8 sequences" in line and "; 8 held" in line
         reply, err = _get(bus_session, json.dumps({"name": "from-demos", "method": "paper",
                                                    "evaluate": False}).encode())  # fmt: skip
         assert err is None, err
