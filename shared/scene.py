@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from shared import hand_model as hm
+
 # The scene's parameters are the task's (one definition); re-exported for scene users.
 from shared.tasks.cap_turning import CAMERAS, SceneError, SceneParams  # noqa: F401
 

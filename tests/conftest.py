@@ -93,22 +93,11 @@ def dataset_file(tmp_path, small_dataset):
 
 
 @pytest.fixture(scope="session")
-def recorded_dataset():
-    """Five radii x 3 sequences recorded with the scripted demonstrator through the
-    physics logic in this process (lockstep, the same bytes as through the bus)."""
-    from services.datasource.local import LocalPhysics
-    from services.datasource.recorder import record_dataset
-
-    dataset, _ = record_dataset(LocalPhysics(), [1.5, 2.0, 2.5, 3.0, 3.5], sequences=3, seed=3)
-    return dataset
-
-
-@pytest.fixture(scope="session")
 def default_dataset():
     """The project's default dataset (the datasource's defaults: 5 sequences for each of
     the default radii, seed 0), recorded with the scripted demonstrator through the
-    physics logic in this process. Slow: about 150 s of CPU on the project's 2-core
-    machine (25 sequences plus the retried ones, ~6 s per attempt)."""
+    physics logic in this process (lockstep: the same bytes as through the bus). Recorded
+    once per test session; the controller's tests and the UKR's grid search share it."""
     from services.datasource.local import LocalPhysics
     from services.datasource.recorder import record_dataset
     from shared.tasks.cap_turning import DEFAULT_RADII_CM
@@ -118,8 +107,8 @@ def default_dataset():
 
 
 @pytest.fixture(scope="session")
-def structured_manifold(recorded_dataset):
-    """The structured manifold of ``recorded_dataset``."""
+def structured_manifold(default_dataset):
+    """The structured manifold of ``default_dataset``."""
     from shared.construction import build
 
-    return build(recorded_dataset, "structured").manifold
+    return build(default_dataset, "structured").manifold

@@ -27,9 +27,9 @@ def test_row_verdicts():
     assert not (failed.radius_ok or failed.forward or failed.degrees_ok)
 
 
-def test_meets_the_goals_at_intermediate_radii(structured_manifold, recorded_dataset):
+def test_meets_the_goals_at_intermediate_radii(structured_manifold, default_dataset):
     """Issue 8's goals on the small manifold, at radii it has no data for (regression guard)."""
-    demo = S.demonstrated_degrees(recorded_dataset)
+    demo = S.demonstrated_degrees(default_dataset)
     assert set(demo) == {1.5, 2.0, 2.5, 3.0, 3.5} and all(d > 3.0 for d in demo.values())
     rows = S.sweep(structured_manifold, [1.75, 2.75, 3.25], 2, demo, ControllerSettings())
     for row in rows:
@@ -38,9 +38,9 @@ def test_meets_the_goals_at_intermediate_radii(structured_manifold, recorded_dat
     assert "radius within 0.2 cm: 3/3" in S.table("structured", rows)
 
 
-def test_cli(recorded_dataset, tmp_path, capsys):
+def test_cli(default_dataset, tmp_path, capsys):
     path = tmp_path / "ds.npz"
-    recorded_dataset.save(path)
+    default_dataset.save(path)
     code = S.main(["--dataset", str(path), "--methods", "structured", "--radii", "2.5",
                    "--cycles", "1", "--json"])  # fmt: skip
     assert code == 0
