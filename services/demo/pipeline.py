@@ -447,7 +447,7 @@ class Pipeline:
     # --- open-loop playback ---------------------------------------------------------------
     def stage_playback(self, s: Stage) -> None:
         """Every model at every turn radius, open loop at the true radius (services.demo.playback)."""
-        from shared import playback
+        from services.demo import playback
 
         cfg = self.cfg
         cache = JsonCache(self.data / "cache" / "playback.json")

@@ -17,10 +17,9 @@ import pytest
 
 from services.store import compute
 from shared.manifold import Manifold
+from shared.messages.trainer import METHODS
 from shared.ukr import UKR
 from tests.services.store.helpers import make_model, synthetic_data
-
-METHODS = ("paper", "structured")
 
 
 # --- models ---------------------------------------------------------------------------------
@@ -28,7 +27,7 @@ def fit(q: int, *, periodic: bool = False, sequence_ids: bool = True) -> UKR:
     """A plain UKR of the synthetic data with ``q`` latent dims (positions kept at their init)."""
     X, Y, seq = synthetic_data(steps=8)
     X0 = np.column_stack([X, np.cos(2 * np.pi * X[:, 0]) + 0.1 * X[:, 1]])[:, :q]
-    ukr = UKR(n_components=q, max_iter=0, periodic={0: 1.0} if periodic else None)
+    ukr = UKR(n_components=q, init="given", max_iter=0, periodic={0: 1.0} if periodic else None)
     return ukr.fit(Y, X0=X0, sequence_ids=seq if sequence_ids else None)
 
 
