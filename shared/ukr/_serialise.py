@@ -20,12 +20,13 @@ import io
 import json
 import math
 import os
-import tempfile
 import zipfile
 import zlib
 from typing import Any
 
 import numpy as np
+
+from shared.util import atomic_write_bytes
 
 from ._exceptions import UKRFormatError
 
@@ -297,20 +298,7 @@ def from_bytes(data: bytes, cls=None):
 
 def save(model, path) -> None:
     """Write ``model`` to ``path`` (one ``.npz`` file) atomically: temp file, fsync, rename."""
-    data = to_bytes(model)
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, to_bytes(model))
 
 
 def load(path, cls=None):

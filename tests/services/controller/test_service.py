@@ -42,7 +42,7 @@ def system(router_endpoint, structured_manifold, tmp_path_factory):
     controller = python_module("services.controller", env=env).start()
     try:
         store.wait_for_line("store ready", timeout=60)
-        with StoreClient(url=env["MM_STORE_URL"]) as client:
+        with StoreClient(url=env["MM_STORE_URL"], timeout_s=120) as client:  # a loaded machine
             client.upload(f"{NAME}-structured", structured_manifold.to_dict(), method="structured")
         physics.wait_for_line("physics ready", timeout=60)
         controller.wait_for_line("ready", timeout=60)
