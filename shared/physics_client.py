@@ -14,11 +14,13 @@ Example:
 from __future__ import annotations
 
 import logging
+import threading
 from typing import Any
 
 import numpy as np
 
 from shared import bus, keys
+from shared.errors import ShuttingDown
 from shared.messages import (
     HandState,
     PhysicsInfo,
@@ -35,10 +37,23 @@ log = logging.getLogger("mm.physics_client")
 class PhysicsClient:
     """Reset and step the physics service ``hand`` through a Zenoh session."""
 
-    def __init__(self, session: Any, hand: str = keys.DEFAULT_HAND, timeout_s: float = 30.0):
+    def __init__(
+        self,
+        session: Any,
+        hand: str = keys.DEFAULT_HAND,
+        timeout_s: float = 30.0,
+        stop: threading.Event | None = None,
+    ):
         self.session = session
         self.hand = hand
         self.timeout_s = timeout_s
+        # checked before every request, so a shutdown abandons work within one step
+        self.stop = stop
+
+    def _query(self, key: str, payload: bytes) -> bytes:
+        if self.stop is not None and self.stop.is_set():
+            raise ShuttingDown("shutting down: the physics request was abandoned")
+        return bus.query(self.session, key, payload, timeout_s=self.timeout_s)
 
     def info(self, timeout_s: float = 5.0) -> PhysicsInfo:
         try:
@@ -63,9 +78,7 @@ class PhysicsClient:
         return info
 
     def reset(self, request: ResetRequest) -> SceneDescription:
-        raw = bus.query(
-            self.session, keys.physics_reset(self.hand), request.encode(), timeout_s=self.timeout_s
-        )
+        raw = self._query(keys.physics_reset(self.hand), request.encode())
         return SceneDescription.decode(raw)
 
     def step(self, targets: Any, n_steps: int) -> list[HandState]:
@@ -77,10 +90,7 @@ class PhysicsClient:
         states: list[HandState] = []
         for start in range(0, max(len(rows), 1), MAX_STEP_TARGETS):
             request = StepRequest(targets=rows[start : start + MAX_STEP_TARGETS], n_steps=n_steps)
-            raw = bus.query(
-                self.session, keys.physics_step(self.hand), request.encode(),
-                timeout_s=self.timeout_s,
-            )  # fmt: skip
+            raw = self._query(keys.physics_step(self.hand), request.encode())
             reply = StepReply.decode(raw)
             if reply.blowup:
                 raise bus.BusError(

@@ -43,7 +43,7 @@ def handle_record(
 ) -> bytes:
     req = RecordRequest.parse(payload)
     t0 = time.perf_counter()
-    physics = PhysicsClient(session, settings.hand, settings.step_timeout_s)
+    physics = PhysicsClient(session, settings.hand, settings.step_timeout_s, stop)
     physics.check_lockstep()
 
     def publish(r: rec.Recorded) -> None:
