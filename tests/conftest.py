@@ -100,9 +100,10 @@ def default_dataset():
     once per test session; the controller's tests and the UKR's grid search share it."""
     from services.datasource.local import LocalPhysics
     from services.datasource.recorder import record_dataset
-    from shared.tasks.cap_turning import DEFAULT_RADII_CM
+    from shared.messages.demos import RecordRequest
 
-    dataset, _ = record_dataset(LocalPhysics(), list(DEFAULT_RADII_CM), sequences=5, seed=0)
+    defaults = RecordRequest()
+    dataset, _ = record_dataset(LocalPhysics(), defaults.radii_cm, defaults.sequences, defaults.seed)
     return dataset
 
 

@@ -52,14 +52,8 @@ def _record(endpoint: str, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_record_defaults_writes_25_turning_sequences(
-    physics: Proc, router_endpoint: str, tmp_path: Path
-) -> None:
-    out = tmp_path / "demos.npz"
-    res = _record(router_endpoint, "--out", str(out))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "| radius [cm] |" in res.stdout  # the summary table
-    ds = Dataset.load(out)
+def test_the_default_recording_holds_25_turning_sequences(default_dataset: Dataset) -> None:
+    ds = default_dataset  # recorded in-process with RecordRequest's defaults
     assert len(ds.sequences) == 25
     assert ds.radii == [1.5, 2.0, 2.5, 3.0, 3.5]
     assert all(len(group) == 5 for group in ds.by_radius().values())
@@ -67,6 +61,23 @@ def test_record_defaults_writes_25_turning_sequences(
         assert 30 <= len(s) <= 45
         assert s.turned_deg >= 3.0, (s.sequence_id, s.turned_deg)
         assert s.source == "scripted"
+
+
+def test_recording_through_the_bus_equals_the_in_process_recording(
+    physics: Proc, router_endpoint: str, tmp_path: Path, default_dataset: Dataset
+) -> None:
+    """Lockstep physics over the bus gives the in-process bytes: the first two default
+    sequences (r = 1.5 cm, ids 0 and 1, seed 0) recorded by `manifolds record`."""
+    out = tmp_path / "demos.npz"
+    res = _record(router_endpoint, "--radii", "1.5", "--sequences", "2", "--out", str(out))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "| radius [cm] |" in res.stdout  # the summary table
+    ds = Dataset.load(out)
+    assert [s.sequence_id for s in ds.sequences] == [0, 1]
+    for got, want in zip(ds.sequences, default_dataset.sequences[:2], strict=True):
+        assert got.seed == want.seed
+        for name in ("postures", "time_s", "cap_angle"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
     with np.load(out, allow_pickle=False) as raw:  # numpy alone
         assert raw["postures"].shape[1] == 24
 
