@@ -31,19 +31,23 @@ class RenderError(OperationError):
     """Rendering is unavailable or was asked for something that does not exist."""
 
 
-class SceneRenderer:
-    """An offscreen renderer bound to one compiled scene.
+class ModelRenderer:
+    """An offscreen renderer bound to one MuJoCo model and its named cameras.
 
     Args:
-        scene: the compiled scene to draw.
-        size: (width, height) [px]; at most the model's offscreen buffer (1280 x 960).
+        model: the compiled model to draw.
+        cameras: the camera names a render may ask for.
+        size: (width, height) [px]; at most the model's offscreen buffer.
     """
 
-    def __init__(self, scene: sc.Scene, size: tuple[int, int] = (640, 480)) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, cameras: Sequence[str], size: tuple[int, int] = (640, 480)
+    ) -> None:
         width, height = size
-        self.scene = scene
+        self.model = model
+        self.cameras = tuple(cameras)
         try:
-            self._renderer = mujoco.Renderer(scene.model, height=height, width=width)
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as exc:  # noqa: BLE001 - GL problems surface in many types
             raise RenderError(
                 f"cannot create an offscreen renderer (MUJOCO_GL="
@@ -52,12 +56,39 @@ class SceneRenderer:
             ) from exc
         self.size = (width, height)
 
-    def render(self, data: mujoco.MjData, camera: str = "closeup") -> np.ndarray:
-        """RGB frame (height, width, 3) uint8 of ``data`` from a named camera."""
-        if camera not in sc.CAMERAS:
-            raise RenderError(f"unknown camera {camera!r}; cameras: {', '.join(sc.CAMERAS)}")
+    def render(self, data: mujoco.MjData, camera: str | None = None) -> np.ndarray:
+        """RGB frame (height, width, 3) uint8 of ``data`` from a named camera (default:
+        the first)."""
+        camera = camera or self.cameras[0]
+        if camera not in self.cameras:
+            raise RenderError(f"unknown camera {camera!r}; cameras: {', '.join(self.cameras)}")
         self._renderer.update_scene(data, camera=camera)
         return self._renderer.render().copy()
+
+    def close(self) -> None:
+        self._renderer.close()
+
+    def __enter__(self) -> ModelRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SceneRenderer(ModelRenderer):
+    """An offscreen renderer bound to one compiled cap-turning scene.
+
+    Args:
+        scene: the compiled scene to draw.
+        size: (width, height) [px]; at most the model's offscreen buffer (1280 x 960).
+    """
+
+    def __init__(self, scene: sc.Scene, size: tuple[int, int] = (640, 480)) -> None:
+        super().__init__(scene.model, sc.CAMERAS, size)
+        self.scene = scene
+
+    def render(self, data: mujoco.MjData, camera: str | None = "closeup") -> np.ndarray:
+        return super().render(data, camera)
 
     def render_posture(self, q: np.ndarray, camera: str = "closeup") -> np.ndarray:
         """RGB frame of the hand in posture ``q`` (kinematics only, cap at angle 0)."""
@@ -65,15 +96,6 @@ class SceneRenderer:
         sc.set_posture(self.scene, data, q)
         mujoco.mj_forward(self.scene.model, data)
         return self.render(data, camera)
-
-    def close(self) -> None:
-        self._renderer.close()
-
-    def __enter__(self) -> SceneRenderer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def render_postures(

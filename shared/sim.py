@@ -9,6 +9,7 @@ controller's in-process runners step it directly.
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -16,7 +17,8 @@ import numpy as np
 from shared import hand_model as hm
 from shared import scene as sc
 from shared.errors import OperationError
-from shared.messages import FingertipContact, HandState, SceneDescription
+from shared.messages import FingertipContact, HandState, ResetRequest, SceneDescription
+from shared.tasks import cap_turning
 
 log = logging.getLogger("mm.sim")
 
@@ -38,6 +40,19 @@ class Blowup(OperationError):
     """The simulation produced NaN/inf or MuJoCo reported an instability."""
 
 
+def check_stable(data: mujoco.MjData, warnings_seen: int) -> int:
+    """The count of MuJoCo's instability warnings; :class:`Blowup` if it grew or the
+    state is not finite or runs away."""
+    warnings = int(data.warning.number[_BAD_WARNINGS].sum())
+    if warnings != warnings_seen:
+        raise Blowup(f"MuJoCo reported an instability at t={data.time:.4f} s")
+    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        raise Blowup(f"non-finite state at t={data.time:.4f} s")
+    if np.max(np.abs(data.qvel)) > _MAX_ABS_QVEL:
+        raise Blowup(f"joint velocity beyond {_MAX_ABS_QVEL:g} rad/s at t={data.time:.4f} s")
+    return warnings
+
+
 # --- the simulation ----------------------------------------------------------------------
 class HandSim:
     """One scene's model and data; a step applies the current target.
@@ -47,9 +62,31 @@ class HandSim:
         q0: initial posture (24,) [rad]; default the open posture.
     """
 
+    task = cap_turning.SPEC
+    actuated_joints = tuple(hm.ACTUATED_JOINTS)
+    fingertips = tuple(hm.FINGERTIPS)
+
     def __init__(self, params: sc.SceneParams | None = None, q0: np.ndarray | None = None) -> None:
         self.steps = 0
         self.reset(params or sc.SceneParams(), q0)
+
+    # --- the task-simulation protocol the physics service drives (shared.tasks.Task.sim)
+    @classmethod
+    def from_request(cls, request: ResetRequest) -> HandSim:
+        sim = cls.__new__(cls)
+        sim.steps = 0
+        sim.reset_to(request)
+        return sim
+
+    def reset_to(self, request: ResetRequest) -> None:
+        """Rebuild the scene a reset request asks for (SceneError names a bad field)."""
+        params = sc.SceneParams.from_request(request)
+        self.reset(params, None if request.q is None else np.asarray(request.q))
+
+    def make_renderer(self, size: tuple[int, int]) -> Any:
+        from shared.render import SceneRenderer
+
+        return SceneRenderer(self.scene, size)
 
     def reset(self, params: sc.SceneParams, q0: np.ndarray | None = None) -> None:
         """Rebuild the scene; the hand starts (and is held) at ``q0``."""
@@ -60,6 +97,7 @@ class HandSim:
                 q0 = q0 + rng.normal(0.0, 0.01, hm.N_JOINTS)
         q0 = hm.couple_distal(hm.validate_posture(q0))
         self.scene = sc.build_scene(params)
+        self.request = ResetRequest.model_construct(**params.as_dict(), q=None)
         self.model = self.scene.model
         self.data = mujoco.MjData(self.model)
         self.q0 = q0
@@ -98,14 +136,11 @@ class HandSim:
         for _ in range(n):
             mujoco.mj_step(m, d)
         self.steps += n
-        warnings = int(d.warning.number[_BAD_WARNINGS].sum())
-        if warnings != self._warnings:
-            self._warnings = warnings
-            raise Blowup(f"MuJoCo reported an instability at t={d.time:.4f} s")
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise Blowup(f"non-finite state at t={d.time:.4f} s")
-        if np.max(np.abs(d.qvel)) > _MAX_ABS_QVEL:
-            raise Blowup(f"joint velocity beyond {_MAX_ABS_QVEL:g} rad/s at t={d.time:.4f} s")
+        try:
+            self._warnings = check_stable(d, self._warnings)
+        except Blowup:
+            self._warnings = int(d.warning.number[_BAD_WARNINGS].sum())
+            raise
 
     def contacts(self) -> dict[str, FingertipContact]:
         """Per fingertip: touching the cap, and the summed normal force [N]."""

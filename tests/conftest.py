@@ -103,7 +103,9 @@ def default_dataset():
     from shared.messages.demos import RecordRequest
 
     defaults = RecordRequest()
-    dataset, _ = record_dataset(LocalPhysics(), defaults.radii_cm, defaults.sequences, defaults.seed)
+    dataset, _ = record_dataset(
+        LocalPhysics(), defaults.radii_cm, defaults.sequences, defaults.seed
+    )
     return dataset
 
 

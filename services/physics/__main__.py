@@ -30,6 +30,7 @@ from shared.bus import (
     serve,
     shutdown_on_signals,
 )
+from shared.errors import InputError
 from shared.messages import ENCODING_JSON, ENCODING_PNG
 from shared.settings import BusSettings, load_or_fail
 
@@ -47,7 +48,13 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                 priority=zenoh.Priority.REAL_TIME,
             )
             event_pub = json_publisher(session, keys.physics_events(hand))
-            core = PhysicsCore(settings, publish_state=state_pub.put, publish_event=event_pub.put)
+            try:
+                core = PhysicsCore(
+                    settings, publish_state=state_pub.put, publish_event=event_pub.put
+                )
+            except InputError as exc:
+                log.error("%s", exc)
+                return 2
             # The callback only decodes and validates into the core's pending slot
             # (no Zenoh call, no simulation lock): every bad payload is counted,
             # and a bad payload never displaces a good target still waiting to
@@ -77,12 +84,13 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
             token = declare_alive(session, "physics", bus.instance)
             core._event("ready", f"physics {hand} ready ({settings.clock} clock)")
             log.info(
-                "physics ready: hand %s, clock %s, speed %g, state %g Hz, cap r=%g cm",
+                "physics ready: hand %s, task %s, clock %s, speed %g, state %g Hz, scene %s",
                 hand,
+                core.task.name,
                 settings.clock,
                 settings.speed,
-                settings.state_rate_hz,
-                settings.cap_radius_cm,
+                1.0 / (core.control_steps * float(core.sim.model.opt.timestep)),
+                core.sim.describe().model_dump(exclude={"cameras", "timestep", "t"}),
             )
             print(f"physics ready {keys.hand_state(hand)}", flush=True)
             try:

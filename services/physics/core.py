@@ -1,6 +1,7 @@
 """Physics logic: the service behaviour around the simulation, without any transport.
 
-:class:`PhysicsCore` adds what the service does with a :class:`shared.sim.HandSim`
+:class:`PhysicsCore` adds what the service does with the simulation of its task
+(``MM_PHYSICS_TASK``: :class:`shared.sim.HandSim`, :class:`shared.door_sim.DoorSim`)
 (targets, requests, the real-time pacing, the watchdog, blow-up recovery); it takes and
 returns bytes and schema objects, and is driven by ``__main__`` (Zenoh) or by
 tests directly.
@@ -30,8 +31,8 @@ import mujoco
 import numpy as np
 
 from services.physics.settings import PhysicsSettings
-from shared import hand_model as hm
-from shared import scene as sc
+from shared import tasks
+from shared.errors import InputError
 from shared.messages import (
     HandState,
     MessageError,
@@ -39,13 +40,12 @@ from shared.messages import (
     PhysicsInfo,
     RenderRequest,
     RequestError,
-    ResetRequest,
     StepReply,
     StepRequest,
     decode_joints_any,
 )
 from shared.messages.physics import ClockStats
-from shared.sim import Blowup, HandSim
+from shared.sim import Blowup
 
 log = logging.getLogger("mm.physics")
 
@@ -92,9 +92,16 @@ class PhysicsCore:
         self.publish_state = publish_state
         self.publish_event = publish_event
         self.lock = threading.Lock()
-        self.sim = HandSim(sc.SceneParams(cap_radius_cm=settings.cap_radius_cm))
+        self.task = tasks.get(settings.task)
+        self.reset_request = self.task.reset_request_class()
+        try:
+            initial = self.reset_request.parse(settings.initial_reset)
+            self.sim = self.task.sim_class().from_request(initial)
+        except InputError as exc:
+            raise InputError(f"MM_PHYSICS_INITIAL_RESET: {exc}", "initial_reset") from None
         dt = float(self.sim.model.opt.timestep)
-        self.control_steps = max(1, round(1.0 / (settings.state_rate_hz * dt)))
+        rate = settings.state_rate_hz or self.task.state_rate_hz
+        self.control_steps = max(1, round(1.0 / (rate * dt)))
         self.rejected: Counter[str] = Counter()
         self.blowups = 0
         self.overruns = 0
@@ -116,7 +123,7 @@ class PhysicsCore:
         target stays in force.
         """
         try:
-            q = hm.check_target(decode_joints_any(payload))
+            q = self.task.check_target(decode_joints_any(payload, self.task.posture_dim))
         except (MessageError, ValueError) as exc:
             self._reject(where, str(exc))
             return False
@@ -155,7 +162,7 @@ class PhysicsCore:
             self.blowups += 1
             t = self.sim.time
             log.error("numerical blow-up: %s; resetting the scene", exc)
-            self.sim.reset(self.sim.params)
+            self.sim.reset_to(self.sim.request)
             self._event("blowup", f"{exc}; scene reset", detail={"t_blowup": t})
             self._reanchor = True
             return True
@@ -225,15 +232,15 @@ class PhysicsCore:
 
     # --- requests (each returns reply bytes or raises RequestError) --------------------------
     def handle_reset(self, payload: bytes | None) -> bytes:
-        req = ResetRequest.parse(payload)
-        try:
-            params = sc.SceneParams.from_request(req)
-        except sc.SceneError as exc:
-            raise RequestError(str(exc), exc.field) from None
-        q0 = None if req.q is None else np.asarray(req.q)
+        req = self.reset_request.parse(payload)
         with self.lock:
             before = self.sim.time
-            self.sim.reset(params, q0)
+            try:
+                self.sim.reset_to(req)
+            except InputError as exc:  # e.g. SceneError, a posture of the wrong size
+                raise RequestError(str(exc), exc.field or "q") from None
+            except ValueError as exc:
+                raise RequestError(f"q: {exc}", "q") from None
             # a reset restarts sim time at 0: without this the next clock report was negative
             self.meter.rebase(before, self.sim.time)
             self._holding = False
@@ -242,8 +249,9 @@ class PhysicsCore:
                 self._last_target_wall = None
             self._reanchor = True
             desc = self.sim.describe()
-        self._event("reset", f"scene reset: cap radius {params.cap_radius_cm} cm")
-        log.info("reset: %s", params)
+        summary = desc.model_dump(exclude={"cameras", "timestep", "t"})
+        self._event("reset", f"scene reset: {summary}")
+        log.info("reset: %s", summary)
         return desc.encode()
 
     def handle_info(self, _payload: bytes | None = None) -> bytes:
@@ -258,10 +266,11 @@ class PhysicsCore:
             timestep = float(self.sim.model.opt.timestep)
         return PhysicsInfo(
             hand=s.hand,
-            joint_names=list(hm.JOINT_NAMES),
-            joint_ranges=[[float(lo), float(hi)] for lo, hi in hm.JOINT_RANGES],
-            actuated_joints=list(hm.ACTUATED_JOINTS),
-            fingertips=list(hm.FINGERTIPS),
+            task=self.task.describe(),
+            joint_names=list(self.task.joint_names),
+            joint_ranges=[[float(lo), float(hi)] for lo, hi in self.task.joint_ranges],
+            actuated_joints=list(self.sim.actuated_joints),
+            fingertips=list(self.sim.fingertips),
             timestep=timestep,
             control_steps=self.control_steps,
             watchdog_s=s.watchdog_s,
@@ -285,7 +294,7 @@ class PhysicsCore:
         targets = []
         for i, q in enumerate(req.targets):
             try:
-                targets.append(hm.check_target(q))
+                targets.append(self.task.check_target(q))
             except ValueError as exc:
                 raise RequestError(f"targets.{i}: {exc}", f"targets.{i}") from None
         states = []
@@ -308,20 +317,28 @@ class PhysicsCore:
         from shared import render
 
         req = RenderRequest.parse(payload)
+        camera = req.camera or self.task.cameras[0]
+        if camera not in self.task.cameras:
+            raise RequestError(
+                f"camera: {camera!r} is not a camera of {self.task.name} "
+                f"({', '.join(self.task.cameras)})",
+                "camera",
+            )
         size = (req.width, req.height)
         with self.lock:
-            scene, data = self.sim.scene, mujoco.MjData(self.sim.model)
+            model, data = self.sim.model, mujoco.MjData(self.sim.model)
             data.qpos[:] = self.sim.data.qpos
             data.qvel[:] = self.sim.data.qvel
-            mujoco.mj_forward(self.sim.model, data)
-        if (
-            self._renderer is None
-            or self._renderer.scene is not scene
-            or self._renderer.size != size
-        ):
-            self.close_renderer()
-            self._renderer = render.SceneRenderer(scene, size)
-        return render.to_png(self._renderer.render(data, req.camera))
+            mujoco.mj_forward(model, data)
+            renderer_ok = (
+                self._renderer is not None
+                and self._renderer.model is model
+                and self._renderer.size == size
+            )
+            if not renderer_ok:
+                self.close_renderer()
+                self._renderer = self.sim.make_renderer(size)
+        return render.to_png(self._renderer.render(data, camera))
 
     def close_renderer(self) -> None:
         if self._renderer is not None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
-from shared import keys
+from shared import keys, tasks
 from shared.settings import MMSettings
 
 
@@ -25,8 +25,20 @@ class PhysicsSettings(MMSettings):
         "lockstep: time advances only on `step` requests",
     )
     speed: float = Field(default=1.0, gt=0.0, le=200.0, description="sim seconds per wall second")
-    state_rate_hz: float = Field(
-        default=250.0, ge=1.0, le=500.0, description="state publish rate [1/s of sim time]"
+    task: str = Field(
+        default=keys.DEFAULT_TASK,
+        description=f"the task simulated ({', '.join(tasks.names())}; shared.tasks)",
+    )
+    initial_reset: str = Field(
+        default="{}",
+        description="the scene at start-up: a JSON reset request of the task "
+        '(e.g. {"cap_radius_cm": 2.0})',
+    )
+    state_rate_hz: float | None = Field(
+        default=None,
+        ge=1.0,
+        le=500.0,
+        description="state publish rate [1/s of sim time] (default: the task's)",
     )
     watchdog_s: float = Field(
         default=0.5,
@@ -34,8 +46,13 @@ class PhysicsSettings(MMSettings):
         le=3600.0,
         description="hold the posture when no target arrived for this long [wall s]; 0 = off",
     )
-    cap_radius_cm: float = Field(default=2.5, ge=1.0, le=4.0, description="initial cap radius")
     report_s: float = Field(default=10.0, gt=0.0, description="clock statistics log interval")
     max_lag_s: float = Field(
         default=0.1, gt=0.0, description="falling this far behind counts an overrun [wall s]"
     )
+
+    @field_validator("task")
+    @classmethod
+    def _known_task(cls, value: str) -> str:
+        tasks.get(value)  # UnknownTask names the tasks there are
+        return value

@@ -2,8 +2,8 @@
 
 Two encodings are used (docs/messages.md has the table):
 
-* hot path: a joint vector is raw little-endian float64, 24 values in the
-  order of :data:`shared.hand_model.JOINT_NAMES` (192 bytes);
+* hot path: a joint vector is raw little-endian float64, the task's joints in its
+  order (24 in :data:`shared.hand_model.JOINT_NAMES` order, 192 bytes, for cap turning);
 * control and query messages: UTF-8 JSON validated by pydantic models.
 
 Every decoder raises :class:`MessageError` (an ``InputError``) with a short
@@ -24,6 +24,7 @@ from shared.messages.core import (
     JointTarget,
     Message,
     MessageError,
+    Posture,
     Request,
     RequestError,
     decode_joints,
@@ -56,6 +57,7 @@ __all__ = [
     "HandState",
     "JointTarget",
     "Joints",
+    "Posture",
     "ManifoldAnnouncement",
     "PhysicsEvent",
     "PhysicsInfo",

@@ -20,6 +20,10 @@ ENCODING_PNG = "image/png"
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False), Strict()]
 Joints = Annotated[list[FiniteFloat], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+#: the longest posture any task may have (its dimension is the task's: shared.tasks)
+MAX_POSTURE_DIM = 64
+#: a posture of any task [rad]; services check its length against their task
+Posture = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_POSTURE_DIM)]
 #: a hand, task or other key chunk (shared.keys)
 KeyChunk = Annotated[str, Field(pattern=keys.CHUNK_PATTERN, min_length=1, max_length=100)]
 #: a manifold name: store name, key chunk and URL path segment
@@ -31,22 +35,23 @@ class MessageError(InputError):
 
 
 # --- hot path: joint vectors ----------------------------------------------------
-def encode_joints(q: Any) -> bytes:
-    """24 joint angles [rad] -> 192 bytes of little-endian float64."""
+def encode_joints(q: Any, n: int = N_JOINTS) -> bytes:
+    """``n`` joint angles [rad] (the task's posture dimension; 24 for the Shadow hand)
+    -> ``8 n`` bytes of little-endian float64."""
     arr = np.asarray(q, dtype=JOINT_VECTOR_DTYPE)
-    if arr.shape != (N_JOINTS,):
-        raise MessageError(f"joint vector must have shape ({N_JOINTS},), got {arr.shape}")
+    if arr.shape != (n,):
+        raise MessageError(f"joint vector must have shape ({n},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise MessageError("joint vector contains NaN or infinity")
     return arr.tobytes()
 
 
-def decode_joints(payload: bytes) -> np.ndarray:
-    """192 bytes of little-endian float64 -> (24,) float64 array (finite)."""
-    if len(payload) != JOINT_VECTOR_BYTES:
+def decode_joints(payload: bytes, n: int = N_JOINTS) -> np.ndarray:
+    """``8 n`` bytes of little-endian float64 -> (n,) float64 array (finite)."""
+    size = n * JOINT_VECTOR_DTYPE.itemsize
+    if len(payload) != size:
         raise MessageError(
-            f"joint vector must be {JOINT_VECTOR_BYTES} bytes ({N_JOINTS} x float64 LE), "
-            f"got {len(payload)} bytes"
+            f"joint vector must be {size} bytes ({n} x float64 LE), got {len(payload)} bytes"
         )
     arr = np.frombuffer(payload, dtype=JOINT_VECTOR_DTYPE).astype(np.float64)
     if not np.all(np.isfinite(arr)):
@@ -54,8 +59,9 @@ def decode_joints(payload: bytes) -> np.ndarray:
     return arr
 
 
-def decode_joints_any(payload: bytes) -> np.ndarray:
-    """A joint vector sent raw or as JSON ``{"q": [...]}`` (for hand-typed clients).
+def decode_joints_any(payload: bytes, n: int = N_JOINTS) -> np.ndarray:
+    """A joint vector of ``n`` values sent raw or as JSON ``{"q": [...]}`` (for
+    hand-typed clients).
 
     JSON is recognised by content, since some clients (zenoh-cli put) send no
     encoding; a raw float64 vector is never a valid JSON object.
@@ -63,11 +69,15 @@ def decode_joints_any(payload: bytes) -> np.ndarray:
     stripped = payload.lstrip()
     if stripped[:1] == b"{":
         try:
-            return np.asarray(JointTarget.decode(payload).q, dtype=np.float64)
+            q = np.asarray(JointTarget.decode(payload).q, dtype=np.float64)
         except MessageError:
-            if len(payload) != JOINT_VECTOR_BYTES:
+            if len(payload) != n * JOINT_VECTOR_DTYPE.itemsize:
                 raise
-    return decode_joints(payload)
+        else:
+            if q.shape != (n,):
+                raise MessageError(f"joint vector must have {n} values, got {q.size}")
+            return q
+    return decode_joints(payload, n)
 
 
 # --- JSON messages ----------------------------------------------------------------
@@ -106,9 +116,9 @@ class ErrorReply(Message):
 
 
 class JointTarget(Message):
-    """JSON form of a joint target, ``{"q": [24 floats]}`` [rad]."""
+    """JSON form of a joint target, ``{"q": [floats]}`` [rad] (the task's dimension)."""
 
-    q: Joints
+    q: Posture
 
 
 # --- requests to queryables ---------------------------------------------------------

@@ -8,22 +8,21 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from shared.hand_model import FINGERTIPS
-from shared.messages.core import FiniteFloat, Joints, Message, Request
+from shared.messages.core import FiniteFloat, Joints, KeyChunk, Message, Posture, Request
 from shared.tasks.cap_turning import (
-    CAMERAS,
     CAP_HEIGHT_CM_RANGE,
     CAP_RADIUS_CM_RANGE,
     DAMPING_RANGE,
     FRICTION_TORQUE_RANGE,
 )
+from shared.tasks.door_opening import DOOR_POS_BOX, DOOR_POS_NAMES
 
 MAX_STEP_TARGETS = 5000
 MAX_STEPS_PER_TARGET = 5000
 
-Camera = Literal[CAMERAS]
 Tip = Literal["ff", "mf", "rf", "lf", "th"]
 
 
@@ -33,17 +32,44 @@ class FingertipContact(Message):
     force: FiniteFloat = Field(ge=0.0, description="normal force on the cap [N]")
 
 
+class DoorState(Message):
+    """The door of the door-opening task, as physics sees it."""
+
+    hinge: FiniteFloat = Field(description="door hinge angle [rad] (open at 1.35)")
+    latch: FiniteFloat = Field(description="latch (handle) angle [rad]")
+    handle: list[FiniteFloat] = Field(min_length=3, max_length=3, description="handle site [m]")
+    palm: list[FiniteFloat] = Field(min_length=3, max_length=3, description="grasp site [m]")
+
+
 class HandState(Message):
-    """Published on ``mm/hand/<hand>/state`` (JSON) at the state rate."""
+    """Published on ``mm/hand/<hand>/state`` (JSON) at the state rate.
+
+    ``q`` has the task's posture dimension (``info.task.posture_dim``); the object
+    fields are those of the task: the cap's angle and the fingertip contacts
+    (cap turning) or the door (door opening).
+    """
 
     t: FiniteFloat = Field(description="simulation time [s]")
-    q: Joints = Field(description="24 joint angles [rad], JOINT_NAMES order")
-    cap_angle: FiniteFloat = Field(description="cap angle [rad], unwrapped")
-    cap_velocity: FiniteFloat = Field(description="cap angular velocity [rad/s]")
-    contacts: dict[Tip, FingertipContact]
+    q: Posture = Field(description="joint angles [rad], the task's joint order (info)")
+    cap_angle: FiniteFloat | None = Field(default=None, description="cap angle [rad], unwrapped")
+    cap_velocity: FiniteFloat | None = Field(
+        default=None, description="cap angular velocity [rad/s]"
+    )
+    contacts: dict[Tip, FingertipContact] = Field(default_factory=dict)
+    door: DoorState | None = None
 
     def touching(self) -> dict[str, bool]:
         return {tip: self.contacts[tip].touching for tip in FINGERTIPS if tip in self.contacts}
+
+    def progress(self, path: str) -> float:
+        """The task's progress measure, by its attribute path (``Task.progress_name``:
+        ``cap_angle``, ``door.hinge``)."""
+        value: Any = self
+        for name in path.split("."):
+            value = getattr(value, name, None)
+        if value is None:
+            raise ValueError(f"this state carries no {path}")
+        return float(value)
 
 
 # --- reset ------------------------------------------------------------------------------
@@ -68,6 +94,43 @@ class ResetRequest(Request):
     q: Joints | None = Field(
         default=None, description="initial posture [rad] (default: the open posture)"
     )
+
+
+class DoorResetRequest(Request):
+    """``mm/physics/<hand>/reset`` request of the door-opening task.
+
+    ``seed`` draws the door position as the gymnasium env does at reset (uniform in
+    its box, the same numbers for the same seed); ``door_pos`` sets it instead.
+    """
+
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
+    door_pos: (
+        Annotated[
+            list[FiniteFloat],
+            Field(min_length=3, max_length=3, description="door body position [m]"),
+        ]
+        | None
+    ) = None
+    q: Posture | None = Field(default=None, description="initial posture [rad] (28)")
+
+    @field_validator("door_pos")
+    @classmethod
+    def _in_box(cls, value: list[float] | None) -> list[float] | None:
+        if value is not None:
+            for name, v, (lo, hi) in zip(DOOR_POS_NAMES, value, DOOR_POS_BOX, strict=True):
+                if not lo <= v <= hi:
+                    raise ValueError(f"{name} must be within {lo:g}-{hi:g} m, got {v:g}")
+        return value
+
+
+class DoorScene(Message):
+    """Reply of a door-opening ``reset`` (and part of ``info``)."""
+
+    door_pos: list[FiniteFloat] = Field(description="door body position [m]")
+    seed: int | None
+    timestep: FiniteFloat = Field(description="[s]")
+    cameras: list[str]
+    t: FiniteFloat = Field(description="simulation time after the reset [s] (0)")
 
 
 class SceneDescription(Message):
@@ -101,6 +164,10 @@ class PhysicsInfo(Message):
     """Reply of ``mm/physics/<hand>/info``."""
 
     hand: str
+    task: dict[str, Any] = Field(
+        description="the task simulated (shared.tasks: name, "
+        "posture_dim, parameters, progress, success)"
+    )
     joint_names: list[str]
     joint_ranges: list[list[FiniteFloat]] = Field(description="[[lo, hi] rad] per joint")
     actuated_joints: list[str]
@@ -109,8 +176,8 @@ class PhysicsInfo(Message):
     control_steps: int = Field(description="simulation steps per state period")
     watchdog_s: FiniteFloat = Field(description="hold posture after this long without targets")
     clock: ClockStats
-    scene: SceneDescription
-    target: Joints = Field(description="the target in force [rad] (clamped to ranges)")
+    scene: SceneDescription | DoorScene
+    target: Posture = Field(description="the target in force [rad] (clamped to ranges)")
     rejected_targets: int = Field(description="target payloads refused since start")
     blowups: int = Field(description="numerical blow-ups recovered from since start")
 
@@ -119,7 +186,9 @@ class PhysicsInfo(Message):
 class RenderRequest(Request):
     """``mm/physics/<hand>/render`` request; the reply is a PNG (``image/png``)."""
 
-    camera: Camera = "closeup"
+    camera: KeyChunk | None = Field(
+        default=None, description="one of info.scene.cameras (default: the task's first)"
+    )
     width: Annotated[int, Field(ge=16, le=1280)] = 640
     height: Annotated[int, Field(ge=16, le=960)] = 480
 
@@ -133,7 +202,7 @@ class StepRequest(Request):
     last target is held for ``n_steps`` and one state is returned.
     """
 
-    targets: Annotated[list[Joints], Field(max_length=MAX_STEP_TARGETS)] = Field(
+    targets: Annotated[list[Posture], Field(max_length=MAX_STEP_TARGETS)] = Field(
         default_factory=list
     )
     n_steps: Annotated[int, Field(ge=1, le=MAX_STEPS_PER_TARGET)] = 2

@@ -11,7 +11,9 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from shared import hand_model as hm
 from shared.errors import InputError
+from shared.tasks import Parameter, Task
 
 TASK = "cap-turning"
 
@@ -102,8 +104,27 @@ def _check(name: str, value: Any, bounds: tuple[float, float], unit: str) -> Non
         raise SceneError(name, f"must be within {lo}-{hi} {unit}, got {value!r}")
 
 
+#: the task as the services see it (shared.tasks.get("cap-turning"))
+SPEC = Task(
+    name=TASK,
+    title="turn a bottle cap (Shadow hand, 24 joints)",
+    joint_names=tuple(hm.JOINT_NAMES),
+    joint_ranges=hm.JOINT_RANGES,
+    parameters=(Parameter("radius_cm", "cm", *CAP_RADIUS_CM_RANGE, "cap radius"),),
+    progress_name="cap_angle",
+    progress_unit="rad",
+    success_rule=f"every cycle turns the cap forward by more than {TURNED_DEG} deg",
+    success_progress=math.radians(TURNED_DEG),
+    cyclic=True,
+    state_rate_hz=250.0,
+    sim="shared.sim:HandSim",
+    reset_request="shared.messages.physics:ResetRequest",
+    cameras=("closeup", *(c for c in CAMERAS if c != "closeup")),  # the default first
+)
+
 __all__ = [
     "CAMERAS",
+    "SPEC",
     "CYCLE_S",
     "DEFAULT_RADII_CM",
     "DEMONSTRATOR_RADIUS_RANGE_CM",

@@ -88,9 +88,7 @@ def test_reset_request_bounds_are_the_tasks() -> None:
         ("damping", task.DAMPING_RANGE),
     ):
         assert (schema[field]["minimum"], schema[field]["maximum"]) == (lo, hi), field
-    assert set(pm.RenderRequest.model_json_schema()["properties"]["camera"]["enum"]) == set(
-        sc.CAMERAS
-    )
+    assert set(task.SPEC.cameras) == set(sc.CAMERAS)  # what a render may ask for
 
 
 def test_model_files_come_from_the_installed_package() -> None:
