@@ -43,7 +43,7 @@ import numpy as np
 from shared.dataset import Dataset, Demonstration
 from shared.errors import InputError
 from shared.keys import DEFAULT_TASK
-from shared.manifold import RADIUS_DIM, TIME_DIM, Manifold
+from shared.manifold import RADIUS_DIM, TIME_DIM, Axis, Manifold
 from shared.messages.trainer import METHODS
 from shared.ordered import fit_order_preserving
 from shared.ukr import UKR
@@ -430,7 +430,7 @@ def build_structured(
             ]
         )
         if np.all(np.diff(lat) > 0):
-            manifold.radius_knots_cm, manifold.radius_knots_latent = radii, lat
+            manifold.axes[0] = Axis(manifold.axes[0].name, RADIUS_DIM, radii, lat)
     elapsed = time.perf_counter() - t0
     return Construction(
         manifold=manifold,

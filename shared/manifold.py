@@ -66,16 +66,67 @@ def _as_float_array(value: Any, name: str) -> np.ndarray:
 
 
 @dataclass
+class Axis:
+    """One task parameter's latent dimension: a piecewise-linear map through knots
+    (value -> latent, linear extrapolation beyond the end knots)."""
+
+    name: str
+    dim: int
+    knots: np.ndarray  # increasing parameter values (e.g. cm, m)
+    latent_knots: np.ndarray  # the matching latent values (increasing)
+
+    def __post_init__(self) -> None:
+        v = _as_float_array(self.knots, f"{self.name} knots").ravel()
+        lat = _as_float_array(self.latent_knots, f"{self.name} latent knots").ravel()
+        if len(v) < 2 or len(v) != len(lat):
+            raise ManifoldError(f"{self.name} knots need at least 2 matching (value, latent) pairs")
+        if np.any(np.diff(v) <= 0) or np.any(np.diff(lat) <= 0):
+            raise ManifoldError(
+                f"{self.name} knots must be strictly increasing in value and latent"
+            )
+        self.knots, self.latent_knots, self.dim = v, lat, int(self.dim)
+
+    @classmethod
+    def linear(cls, name: str, dim: int, scale: float) -> Axis:
+        """``latent = scale * value``."""
+        return cls(name, dim, np.array([0.0, 1.0]), np.array([0.0, float(scale)]))
+
+    @property
+    def scale(self) -> float:
+        """Latent units per parameter unit (the slope; constant if the map is linear)."""
+        return float(
+            (self.latent_knots[-1] - self.latent_knots[0]) / (self.knots[-1] - self.knots[0])
+        )
+
+    def to_latent(self, value: Any) -> np.ndarray:
+        return _interp_linear(np.asarray(value, dtype=np.float64), self.knots, self.latent_knots)
+
+    def from_latent(self, latent: Any) -> np.ndarray:
+        return _interp_linear(np.asarray(latent, dtype=np.float64), self.latent_knots, self.knots)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "dim": self.dim,
+            "knots": [float(v) for v in self.knots],
+            "latent_knots": [float(v) for v in self.latent_knots],
+        }
+
+
+@dataclass
 class Manifold:
-    """A fitted 2-D UKR with time (dim 0) and radius (dim 1) conventions.
+    """A fitted UKR with time (dim 0) and task-parameter (dims 1..k) conventions.
+
+    Cap turning has one parameter, the radius (``radius_*`` names it); door opening
+    three, the door position. Parameter values travel as a scalar or ``(...,)`` array
+    when there is one parameter and as ``(..., k)`` arrays otherwise.
 
     Attributes:
-        ukr: the fitted :class:`shared.ukr.UKR` (2-D latent space).
-        method: ``"paper"`` or ``"structured"`` (how it was built).
+        ukr: the fitted :class:`shared.ukr.UKR` (``1 + k``-D latent space).
+        method: how it was built (``"paper"``, ``"structured"``, ...).
         phase_origin: latent time at phase 0.
         phase_span: latent length of phase 0 -> 1 (the period if periodic).
-        radius_knots_cm: increasing radii [cm] of the radius map.
-        radius_knots_latent: the matching latent values (increasing).
+        axes: one :class:`Axis` per task parameter, dims 1..k in order.
         task: the manipulation task.
     """
 
@@ -83,8 +134,7 @@ class Manifold:
     method: str
     phase_origin: float
     phase_span: float
-    radius_knots_cm: np.ndarray
-    radius_knots_latent: np.ndarray
+    axes: list[Axis]
     task: str = DEFAULT_TASK
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -92,23 +142,45 @@ class Manifold:
         X = getattr(self.ukr, "X_", None)
         if X is None:
             raise ManifoldError("the UKR must be fitted")
-        if X.shape[1] != 2:
-            raise ManifoldError(f"a manipulation manifold has 2 latent dims, got {X.shape[1]}")
+        self.axes = list(self.axes)
+        if not self.axes or [a.dim for a in self.axes] != list(range(1, len(self.axes) + 1)):
+            raise ManifoldError("parameter axes must be latent dims 1..k in order")
+        if X.shape[1] != 1 + len(self.axes):
+            raise ManifoldError(
+                f"a manipulation manifold with {len(self.axes)} parameter(s) has "
+                f"{1 + len(self.axes)} latent dims, got {X.shape[1]}"
+            )
         self.phase_origin = float(self.phase_origin)
         self.phase_span = float(self.phase_span)
         if not (math.isfinite(self.phase_span) and self.phase_span > 0):
             raise ManifoldError(f"phase_span must be positive, got {self.phase_span}")
-        cm = _as_float_array(self.radius_knots_cm, "radius_knots_cm").ravel()
-        lat = _as_float_array(self.radius_knots_latent, "radius_knots_latent").ravel()
-        if len(cm) < 2 or len(cm) != len(lat):
-            raise ManifoldError("radius knots need at least 2 matching (cm, latent) pairs")
-        if np.any(np.diff(cm) <= 0) or np.any(np.diff(lat) <= 0):
-            raise ManifoldError("radius knots must be strictly increasing in cm and latent")
-        self.radius_knots_cm, self.radius_knots_latent = cm, lat
         if self.is_periodic and not math.isclose(self.period, self.phase_span, rel_tol=1e-9):
             raise ManifoldError(
                 f"periodic time: phase_span {self.phase_span} must equal the period {self.period}"
             )
+
+    @property
+    def n_params(self) -> int:
+        return len(self.axes)
+
+    @property
+    def param_names(self) -> list[str]:
+        return [a.name for a in self.axes]
+
+    @property
+    def radius_axis(self) -> Axis:
+        """The one parameter of a one-parameter (cap-turning) manifold."""
+        if self.n_params != 1:
+            raise ManifoldError(f"this manifold has {self.n_params} parameters, not one radius")
+        return self.axes[0]
+
+    @property
+    def radius_knots_cm(self) -> np.ndarray:
+        return self.radius_axis.knots
+
+    @property
+    def radius_knots_latent(self) -> np.ndarray:
+        return self.radius_axis.latent_knots
 
     # --- conventions ------------------------------------------------------------------
     @property
@@ -135,23 +207,46 @@ class Manifold:
     @property
     def radius_range(self) -> tuple[float, float]:
         """Radii [cm] covered by the training data (latent extent of dim 1)."""
-        lo = self.latent_to_radius(float(np.min(self.ukr.X_[:, RADIUS_DIM])))
-        hi = self.latent_to_radius(float(np.max(self.ukr.X_[:, RADIUS_DIM])))
-        return float(lo), float(hi)
+        return self.param_range(0)
+
+    def param_range(self, i: int) -> tuple[float, float]:
+        """Values of parameter ``i`` covered by the training data (its latent extent)."""
+        axis = self.axes[i]
+        lat = self.ukr.X_[:, axis.dim]
+        return float(axis.from_latent(np.min(lat))), float(axis.from_latent(np.max(lat)))
 
     @property
     def radius_scale(self) -> float:
         """Latent units per cm (slope of the radius map; constant if it is linear)."""
-        d_lat = self.radius_knots_latent[-1] - self.radius_knots_latent[0]
-        return float(d_lat / (self.radius_knots_cm[-1] - self.radius_knots_cm[0]))
+        return self.radius_axis.scale
 
     def radius_to_latent(self, radius_cm: Any) -> np.ndarray:
-        return _interp_linear(np.asarray(radius_cm, dtype=np.float64), self.radius_knots_cm,
-                              self.radius_knots_latent)  # fmt: skip
+        return self.radius_axis.to_latent(radius_cm)
 
     def latent_to_radius(self, latent: Any) -> np.ndarray:
-        return _interp_linear(np.asarray(latent, dtype=np.float64), self.radius_knots_latent,
-                              self.radius_knots_cm)  # fmt: skip
+        return self.radius_axis.from_latent(latent)
+
+    def params_to_latent(self, params: Any) -> np.ndarray:
+        """Parameter values -> their latent coordinates, shape ``(..., k)``."""
+        P = self._params(params)
+        return np.stack([a.to_latent(P[..., i]) for i, a in enumerate(self.axes)], axis=-1)
+
+    def latent_to_params(self, latent: Any) -> np.ndarray:
+        """Latent parameter coordinates ``(..., k)`` -> values, shaped as :meth:`project` gives."""
+        L = np.asarray(latent, dtype=np.float64)
+        P = np.stack([a.from_latent(L[..., i]) for i, a in enumerate(self.axes)], axis=-1)
+        return P[..., 0] if self.n_params == 1 else P
+
+    def _params(self, params: Any) -> np.ndarray:
+        P = _as_float_array(params, "parameters")
+        if self.n_params == 1:
+            return P[..., None]
+        if P.shape[-1:] != (self.n_params,):
+            raise ManifoldError(
+                f"expected {self.n_params} parameter values ({', '.join(self.param_names)}), "
+                f"got shape {P.shape}"
+            )
+        return P
 
     def phase_to_latent(self, phase: Any) -> np.ndarray:
         """Phase (0 = 0 %, 1 = 100 %) -> latent time. Wrapped (periodic) or clipped to [0, 1]."""
@@ -163,32 +258,37 @@ class Manifold:
         phase = (np.asarray(latent, dtype=np.float64) - self.phase_origin) / self.phase_span
         return np.mod(phase, 1.0) if self.is_periodic else np.clip(phase, 0.0, 1.0)
 
-    def to_latent(self, phase: Any, radius_cm: Any) -> np.ndarray:
-        """(..., 2) latent points for broadcast ``phase`` and ``radius_cm``."""
-        p, r = np.broadcast_arrays(np.asarray(phase, float), np.asarray(radius_cm, float))
-        return np.stack([self.phase_to_latent(p), self.radius_to_latent(r)], axis=-1)
+    def to_latent(self, phase: Any, params: Any) -> np.ndarray:
+        """(..., 1 + k) latent points for broadcast ``phase`` and parameter values."""
+        lat = self.params_to_latent(params)
+        t = self.phase_to_latent(np.asarray(phase, float))
+        shape = np.broadcast_shapes(t.shape, lat.shape[:-1])
+        t = np.broadcast_to(t, shape)
+        lat = np.broadcast_to(lat, (*shape, self.n_params))
+        return np.concatenate([t[..., None], lat], axis=-1)
 
     # --- computing -----------------------------------------------------------------------
-    def evaluate(self, phase: Any, radius_cm: Any) -> np.ndarray:
-        """Posture(s) [rad] at ``phase`` in [0, 1] and ``radius_cm``: shape (..., D)."""
-        Z = self.to_latent(phase, radius_cm)
-        Z = _as_float_array(Z, "phase/radius_cm")
-        flat = Z.reshape(-1, 2)
+    def evaluate(self, phase: Any, params: Any) -> np.ndarray:
+        """Posture(s) [rad] at ``phase`` in [0, 1] and the parameters: shape (..., D)."""
+        Z = self.to_latent(phase, params)
+        Z = _as_float_array(Z, "phase/parameters")
+        flat = Z.reshape(-1, Z.shape[-1])
         out = np.asarray(self.ukr.inverse_transform(flat))
         return out.reshape(*Z.shape[:-1], out.shape[-1])
 
     def project(self, postures: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Posture(s) (..., D) -> (phase, radius_cm, residual [rad, Euclidean norm])."""
+        """Posture(s) (..., D) -> (phase, parameters, residual [rad, Euclidean norm])."""
         Y = _as_float_array(postures, "postures")
         flat = Y.reshape(-1, Y.shape[-1])
         X, residuals = self.ukr.transform(flat, return_residuals=True)
         shape = Y.shape[:-1]
         phase = self.latent_to_phase(X[:, TIME_DIM]).reshape(shape)
-        radius = self.latent_to_radius(X[:, RADIUS_DIM]).reshape(shape)
-        return phase, radius, np.asarray(residuals, dtype=np.float64).reshape(shape)
+        params = self.latent_to_params(X[:, 1:])
+        params = params.reshape(shape if self.n_params == 1 else (*shape, self.n_params))
+        return phase, params, np.asarray(residuals, dtype=np.float64).reshape(shape)
 
-    def project_phase(self, postures: Any, radius_cm: float) -> tuple[np.ndarray, np.ndarray]:
-        """Best phase of each posture (n, D) at a fixed radius -> (phase (n,), residual (n,)).
+    def project_phase(self, postures: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Best phase of each posture (n, D) at fixed parameters -> (phase (n,), residual (n,)).
 
         A dense grid over the phase followed by a parabolic refinement (used for the
         phase alignment of held-out demonstrations, and by a controller that knows the radius).
@@ -198,7 +298,7 @@ class Manifold:
         Y = np.atleast_2d(Y)
         g = _PHASE_GRID
         grid = np.arange(g) / g if self.is_periodic else np.linspace(0.0, 1.0, g)
-        F = self.evaluate(grid, radius_cm)  # (g, D)
+        F = self.evaluate(grid, params)  # (g, D)
         d2 = (
             np.sum(Y * Y, axis=1)[:, None] - 2.0 * Y @ F.T + np.sum(F * F, axis=1)[None, :]
         )  # (n, g)
@@ -215,7 +315,7 @@ class Manifold:
         offset = np.where(inner, 0.5 * (fl - fh) / np.where(denom > 0, denom, 1.0), 0.0)
         phase = grid[best] + np.clip(offset, -1.0, 1.0) * step
         phase = np.mod(phase, 1.0) if self.is_periodic else np.clip(phase, 0.0, 1.0)
-        residual = np.linalg.norm(Y - self.evaluate(phase, radius_cm), axis=1)
+        residual = np.linalg.norm(Y - self.evaluate(phase, params), axis=1)
         # Keep the grid point where the refinement did not help (non-quadratic neighbourhood).
         worse = residual**2 > f0 + 1e-15
         if np.any(worse):
@@ -223,8 +323,8 @@ class Manifold:
             residual[worse] = np.sqrt(np.maximum(f0[worse], 0.0))
         return (phase[0], residual[0]) if single else (phase, residual)
 
-    def trajectory(self, radius_cm: float, steps: int = 100) -> tuple[np.ndarray, np.ndarray]:
-        """One movement cycle at ``radius_cm``: (phase (steps,), postures (steps, D)).
+    def trajectory(self, params: Any, steps: int = 100) -> tuple[np.ndarray, np.ndarray]:
+        """One movement cycle at the parameters: (phase (steps,), postures (steps, D)).
 
         Paper manifold: phases 0 .. 1 inclusive (the next step jumps back to 0).
         Periodic manifold: phases k / steps, k = 0 .. steps - 1 (the next step is phase 0).
@@ -233,7 +333,7 @@ class Manifold:
         if steps < 2:
             raise ManifoldError(f"steps must be at least 2, got {steps}")
         phase = np.arange(steps) / steps if self.is_periodic else np.linspace(0.0, 1.0, steps)
-        return phase, self.evaluate(phase, radius_cm)
+        return phase, self.evaluate(phase, params)
 
     # --- serialisation ---------------------------------------------------------------------
     def conventions(self) -> dict[str, Any]:
@@ -248,14 +348,7 @@ class Manifold:
                 "origin": self.phase_origin,
                 "span": self.phase_span,
             },
-            "parameters": [
-                {
-                    "name": "radius_cm",
-                    "dim": RADIUS_DIM,
-                    "knots": [float(v) for v in self.radius_knots_cm],
-                    "latent_knots": [float(v) for v in self.radius_knots_latent],
-                }
-            ],
+            "parameters": [a.describe() for a in self.axes],
             "extra": dict(self.extra),
         }
 
@@ -286,16 +379,18 @@ class Manifold:
             raise ManifoldError(f"manifold conventions version {conv['version']} is too new")
         try:
             time_axis = conv["time"]
-            (radius,) = conv["parameters"]
-            if int(time_axis["dim"]) != TIME_DIM or int(radius["dim"]) != RADIUS_DIM:
-                raise ManifoldError("only time dim 0 and radius dim 1 are supported")
+            if int(time_axis["dim"]) != TIME_DIM:
+                raise ManifoldError("time must be latent dim 0")
+            axes = [
+                Axis(str(p["name"]), int(p["dim"]), p["knots"], p["latent_knots"])
+                for p in conv["parameters"]
+            ]
             return cls(
                 ukr=ukr,
                 method=str(conv["method"]),
                 phase_origin=float(time_axis["origin"]),
                 phase_span=float(time_axis["span"]),
-                radius_knots_cm=np.asarray(radius["knots"], dtype=np.float64),
-                radius_knots_latent=np.asarray(radius["latent_knots"], dtype=np.float64),
+                axes=axes,
                 task=str(conv.get("task", DEFAULT_TASK)),
                 extra=dict(conv.get("extra") or {}),
             )
@@ -313,11 +408,14 @@ class Manifold:
         radius_scale: float = 1.0,
         phase_origin: float | None = None,
         task: str = DEFAULT_TASK,
+        param_scales: dict[str, float] | None = None,
     ) -> Manifold:
         """Wrap a fitted UKR with linear conventions.
 
         Time: periodic -> period as span (origin ``phase_origin`` or 0); bounded -> the
-        latent extent of the training data. Radius: ``latent = radius_scale * cm``.
+        latent extent of the training data. Parameters: ``latent = scale * value``, one
+        axis per entry of ``param_scales`` (name -> scale, in latent dim order), or the
+        radius (``latent = radius_scale * cm``).
         """
         X = ukr.X_
         period = _time_periodic(ukr)
@@ -328,15 +426,10 @@ class Manifold:
             lo, hi = float(np.min(X[:, TIME_DIM])), float(np.max(X[:, TIME_DIM]))
             origin = lo if phase_origin is None else float(phase_origin)
             span = hi - origin
-        s = float(radius_scale)
+        scales = param_scales or {"radius_cm": float(radius_scale)}
+        axes = [Axis.linear(name, i + 1, sc) for i, (name, sc) in enumerate(scales.items())]
         return cls(
-            ukr=ukr,
-            method=method,
-            phase_origin=origin,
-            phase_span=span,
-            radius_knots_cm=np.array([0.0, 1.0]),
-            radius_knots_latent=np.array([0.0, s]),
-            task=task,
+            ukr=ukr, method=method, phase_origin=origin, phase_span=span, axes=axes, task=task
         )
 
 
@@ -382,4 +475,4 @@ def _interp_linear(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     return y if y.ndim else y[()]
 
 
-__all__ = ["Manifold", "ManifoldError"]
+__all__ = ["Axis", "Manifold", "ManifoldError"]

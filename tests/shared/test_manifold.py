@@ -117,7 +117,7 @@ def test_bad_conventions_name_the_problem(built):
         ({**doc, "manifold": "x"}, "must be an object"),
         ({**doc, "manifold": {**doc["manifold"], "version": 99}}, "too new"),
         ({**doc, "manifold": {**doc["manifold"], "time": {}}}, "malformed"),
-        ({**doc, "manifold": {**doc["manifold"], "parameters": []}}, "malformed"),
+        ({**doc, "manifold": {**doc["manifold"], "parameters": []}}, "parameter axes"),
     ):
         with pytest.raises(ManifoldError, match=match):
             Manifold.from_dict(broken)

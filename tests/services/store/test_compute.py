@@ -123,7 +123,7 @@ BAD_DOCUMENTS = {
     "2-D params not an object": ("2d", (("params",), [1]), "a dict with 'params'"),
     "conventions not an object": ("2d", (("manifold",), 5), "'manifold' must be an object"),
     "conventions too new": ("2d", (("manifold", "version"), 9), "version 9 is too new"),
-    "time on dim 1": ("2d", (("manifold", "time", "dim"), 1), "only time dim 0"),
+    "time on dim 1": ("2d", (("manifold", "time", "dim"), 1), "time must be latent dim 0"),
     "no time axis": ("2d", (("manifold", "time"), KeyError), "malformed 'manifold' entry"),
     "decreasing knots": (
         "2d",
