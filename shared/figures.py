@@ -37,9 +37,10 @@ def latent_png(ukr: Any, manifold: Any | None = None, *, title: str) -> bytes:
     ids = np.zeros(len(X), dtype=int) if seq is None else np.asarray(seq)
     if manifold is not None:
         x = np.asarray(manifold.latent_to_phase(X[:, 0])) * 100.0
-        y = np.asarray(manifold.latent_to_radius(X[:, 1]), dtype=np.float64)
+        axis = manifold.axes[0]  # the first parameter (the cap radius, the door's x)
+        y = np.asarray(axis.from_latent(X[:, axis.dim]), dtype=np.float64)
         xlabel = "time within the movement [%]" + (" (periodic)" if manifold.is_periodic else "")
-        ylabel = "cap radius [cm]"
+        ylabel = "cap radius [cm]" if axis.name == "radius_cm" else axis.name
     elif X.shape[1] >= 2:
         x, y, xlabel, ylabel = X[:, 0], X[:, 1], "latent dim 0 (time)", "latent dim 1"
     else:

@@ -153,6 +153,7 @@ class ContextualProMP:
         self.shrinkage = shrinkage
         self.random_state = _check_int(random_state, "random_state", 0)
         self.n_dims_: int | None = None
+        self.n_context_ = 1
         self.radii_: list[float] = []
         self.fit_time_s_: float = float("nan")
 
@@ -164,23 +165,42 @@ class ContextualProMP:
 
     def fit(self, data: Dataset | Iterable[Demonstration]) -> ContextualProMP:
         """Fit to a Dataset or a list of Sequences (each with its ``radius_cm``)."""
-        GMM = _gmm_class()
         t0 = time.perf_counter()
         seqs = as_demonstrations(data, "data")
         dims = {s.postures.shape[1] for s in seqs}
         if len(dims) != 1:
             raise BaselineError(f"data: sequences have different posture sizes {sorted(dims)}")
-        n_dims = dims.pop()
         short = [s.sequence_id for s in seqs if len(s) < 3]
         if short:
             raise BaselineError(f"data: sequences {short} have fewer than 3 postures")
         if len(seqs) < 2:
             raise BaselineError(f"data needs at least 2 sequences, got {len(seqs)}")
+        radius = np.array([float(s.radius_cm) for s in seqs])
+        self.fit_contexts(
+            [time_normalised_phase(s) for s in seqs], [s.postures for s in seqs], radius[:, None]
+        )
+        self.fit_time_s_ = time.perf_counter() - t0
+        return self
+
+    def fit_contexts(
+        self, phases: list[np.ndarray], postures: list[np.ndarray], contexts: np.ndarray
+    ) -> ContextualProMP:
+        """Fit to movements given as phases (T_i,) in [0, 1] and postures (T_i, D), one
+        context vector each (``contexts`` (S, c): the radius, a door position)."""
+        GMM = _gmm_class()
+        t0 = time.perf_counter()
+        contexts = np.asarray(contexts, dtype=np.float64)
+        if contexts.ndim != 2 or len(contexts) != len(postures) or len(phases) != len(postures):
+            raise BaselineError("contexts must be (S, c), one row per movement")
+        if len(postures) < 2:
+            raise BaselineError(f"data needs at least 2 sequences, got {len(postures)}")
+        n_dims = int(np.asarray(postures[0]).shape[1])
         promp = self._promp(n_dims)
         W = np.stack(
-            [_promp_weights(promp, time_normalised_phase(s), s.postures, self.ridge) for s in seqs]
-        )  # (S, n_dims * n_weights_per_dim)
-        radius = np.array([float(s.radius_cm) for s in seqs])
+            [_promp_weights(promp, np.asarray(ph), np.asarray(q), self.ridge)
+             for ph, q in zip(phases, postures, strict=True)]
+        )  # fmt: skip  # (S, n_dims * n_weights_per_dim)
+        n_context = contexts.shape[1]
 
         # PCA of the weights (a full-dimensional Gaussian needs more samples than we have).
         w_mean = W.mean(axis=0)
@@ -189,17 +209,17 @@ class ContextualProMP:
         total = float(var.sum())
         explained = np.cumsum(var) / total if total > 0 else np.ones_like(var)
         k = int(np.searchsorted(explained, self.pca_variance) + 1)
-        k = max(1, min(k, self.max_pca, len(seqs) - 1, Vt.shape[0]))
+        k = max(1, min(k, self.max_pca, len(postures) - 1, Vt.shape[0]))
         basis = Vt[:k]  # (k, n_weights)
         scores = (W - w_mean) @ basis.T  # (S, k)
 
-        # Standardise [radius, scores] so the GMM's EM and its regulariser see unit scales.
-        Z = np.column_stack([radius, scores])
+        # Standardise [context, scores] so the GMM's EM and its regulariser see unit scales.
+        Z = np.column_stack([contexts, scores])
         z_mean = Z.mean(axis=0)
         z_std = Z.std(axis=0)
         z_std[z_std <= 1e-12] = 1.0
         Zs = (Z - z_mean) / z_std
-        n_comp = min(self.n_components, len(set(radius.tolist())))
+        n_comp = min(self.n_components, len(np.unique(contexts, axis=0)))
         gmm = GMM(n_components=n_comp, random_state=self.random_state)
         gmm.from_samples(Zs, init_params="kmeans++", oracle_approximating_shrinkage=self.shrinkage)
         # A small ridge keeps every component's covariance invertible.
@@ -208,8 +228,9 @@ class ContextualProMP:
             raise BaselineError("data: the GMM fit diverged (too few or degenerate sequences)")
 
         self.n_dims_ = n_dims
-        self.radii_ = sorted(set(radius.tolist()))
-        self.n_sequences_ = len(seqs)
+        self.n_context_ = n_context
+        self.radii_ = sorted(set(contexts[:, 0].tolist())) if n_context == 1 else []
+        self.n_sequences_ = len(postures)
         self.w_mean_ = w_mean
         self.basis_ = basis
         self.z_mean_ = z_mean
@@ -224,13 +245,20 @@ class ContextualProMP:
             raise BaselineError("the ContextualProMP is not fitted (call fit first)")
 
     # --- conditioning ---------------------------------------------------------------------
-    def weights(self, radius_cm: float) -> np.ndarray:
-        """Conditional mean ProMP weights at ``radius_cm`` (Gaussian mixture regression)."""
+    def weights(self, context: Any) -> np.ndarray:
+        """Conditional mean ProMP weights at a context (the radius [cm], or a vector of
+        ``n_context_`` values) by Gaussian mixture regression."""
         self._check_fitted()
-        r = _check_radius(radius_cm)
-        rs = (r - self.z_mean_[0]) / self.z_std_[0]
-        scores_s = self.gmm_.predict(np.array([0]), np.array([[rs]]))[0]
-        scores = scores_s * self.z_std_[1:] + self.z_mean_[1:]
+        c = self.n_context_
+        if c == 1:
+            x = np.array([_check_radius(np.asarray(context, dtype=np.float64).reshape(-1)[0])])
+        else:
+            x = np.asarray(context, dtype=np.float64).reshape(-1)
+            if x.shape != (c,) or not np.all(np.isfinite(x)):
+                raise BaselineError(f"context must be {c} finite values, got {context!r}")
+        xs = (x - self.z_mean_[:c]) / self.z_std_[:c]
+        scores_s = self.gmm_.predict(np.arange(c), xs[None, :])[0]
+        scores = scores_s * self.z_std_[c:] + self.z_mean_[c:]
         return self.w_mean_ + scores @ self.basis_
 
     def evaluate(self, phase: Any, radius_cm: Any) -> np.ndarray:
@@ -240,13 +268,17 @@ class ContextualProMP:
         """
         self._check_fitted()
         r = np.asarray(radius_cm, dtype=np.float64)
-        if r.ndim != 0:
+        if self.n_context_ == 1 and r.ndim != 0:
             raise BaselineError("radius_cm must be a scalar (the model is conditioned on it)")
+        if r.size != self.n_context_:
+            raise BaselineError(
+                f"the context must be {self.n_context_} values (the model is conditioned on it)"
+            )
         p = np.asarray(phase, dtype=np.float64)
         if not np.all(np.isfinite(p)):
             raise BaselineError("phase contains NaN or infinity")
         flat = np.clip(p.reshape(-1), 0.0, 1.0)
-        out = self._trajectory_at(flat, self.weights(float(r)))
+        out = self._trajectory_at(flat, self.weights(r))
         return out.reshape(*p.shape, self.n_dims_)
 
     def _trajectory_at(self, phase: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -262,7 +294,9 @@ class ContextualProMP:
         """One movement at ``radius_cm``: (phase (steps,) 0..1 inclusive, postures (steps, D))."""
         steps = _check_int(steps, "steps", 2)
         phase = np.linspace(0.0, 1.0, steps)
-        return phase, self.evaluate(phase, _check_radius(radius_cm))
+        self._check_fitted()
+        context = _check_radius(radius_cm) if self.n_context_ == 1 else radius_cm
+        return phase, self.evaluate(phase, context)
 
     # --- serialisation ---------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -282,6 +316,7 @@ class ContextualProMP:
                 "random_state": self.random_state,
             },
             "n_dims": self.n_dims_,
+            "n_context": self.n_context_,
             "radii_cm": list(self.radii_),
             "n_sequences": self.n_sequences_,
             "w_mean": self.w_mean_.tolist(),
@@ -306,6 +341,7 @@ class ContextualProMP:
         try:
             m = cls(**doc["params"])
             m.n_dims_ = int(doc["n_dims"])
+            m.n_context_ = int(doc.get("n_context", 1))
             m.radii_ = [float(r) for r in doc["radii_cm"]]
             m.n_sequences_ = int(doc["n_sequences"])
             m.w_mean_ = np.asarray(doc["w_mean"], dtype=np.float64)
@@ -323,7 +359,9 @@ class ContextualProMP:
         except (KeyError, TypeError, ValueError) as exc:
             raise BaselineError(f"doc: malformed contextual ProMP document ({exc})") from None
         k = m.basis_.shape[0]
-        if m.w_mean_.shape != (m.n_dims_ * m.n_weights_per_dim,) or m.z_mean_.shape != (k + 1,):
+        if m.w_mean_.shape != (m.n_dims_ * m.n_weights_per_dim,) or m.z_mean_.shape != (
+            k + m.n_context_,
+        ):
             raise BaselineError("doc: array shapes do not match n_dims and n_weights_per_dim")
         m._promp_model = m._promp(m.n_dims_)
         return m

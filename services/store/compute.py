@@ -50,9 +50,10 @@ class Loaded:
 
 def load_document(doc: dict[str, Any]) -> Loaded:
     """UKR (and Manifold when 2-D) from a model document; InvalidRequest if it is not valid."""
-    # A 2-D document is a Manifold (time, radius): its params may carry manifold.* keys.
+    # A document with conventions is a Manifold; so is a 2-D one (time, radius), whose
+    # params may carry conventions version 1 (manifold.* keys).
     try:
-        if doc.get("n_components") == 2:
+        if "manifold" in doc or doc.get("n_components") == 2:
             from shared.manifold import Manifold
 
             manifold = Manifold.from_dict(doc)
@@ -157,7 +158,8 @@ def posture_dim(ukr: Any) -> int:
 
 
 def radius_range(loaded: Loaded) -> tuple[float, float] | None:
-    return None if loaded.manifold is None else tuple(loaded.manifold.radius_range)
+    m = loaded.manifold
+    return None if m is None or m.n_params != 1 else tuple(m.radius_range)
 
 
 # --- evaluate / project / trajectory -------------------------------------------------------
@@ -210,6 +212,11 @@ def trajectory(loaded: Loaded, *, radius: float | None, steps: int) -> Sweep:
     """
     ukr, manifold = loaded.ukr, loaded.manifold
     q = latent_dim(ukr)
+    if manifold is not None and manifold.n_params != 1:
+        raise Unsupported(
+            f"trajectory takes one radius; this manifold has {manifold.n_params} parameters "
+            f"({', '.join(manifold.param_names)}): use /evaluate with latent points"
+        )
     if manifold is not None:
         if radius is None:
             raise InvalidRequest("radius is required: latent dim 1 is the cap radius [cm]",

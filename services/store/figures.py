@@ -42,7 +42,7 @@ def _renderer() -> Any:
 def grid_png(loaded: compute.Loaded, *, title: str) -> bytes:
     """Fig. 4: postures at t = 0..100% (columns) x radii incl. intermediate ones (rows)."""
     manifold = loaded.manifold
-    if manifold is None:
+    if manifold is None or manifold.n_params != 1:
         raise compute.Unsupported("grid.png needs a 2-D latent space (time, radius)")
     if manifold.posture_dim != N_JOINTS:
         raise compute.Unsupported(f"grid.png needs {N_JOINTS}-D hand postures")
