@@ -12,6 +12,7 @@ env object is built once for them); stepping is MuJoCo's, with the env's
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import warnings
 from typing import Any
@@ -45,6 +46,24 @@ def seeded_door_pos(seed: int) -> np.ndarray:
 
     rng, _ = seeding.np_random(seed)
     return np.array([rng.uniform(low=lo, high=hi) for lo, hi in door.DRAW_BOX])
+
+
+@functools.cache
+def actuator_ranges() -> np.ndarray:
+    """The 28 actuators' control ranges (28, 2) [rad / m], read from the env's model."""
+    return make_env().model.actuator_ctrlrange.copy()
+
+
+def target_from_action(action: np.ndarray) -> np.ndarray:
+    """The position target an env action in [-1, 1] means (clipped as the env clips it)."""
+    lo, hi = actuator_ranges().T
+    return 0.5 * (lo + hi) + np.clip(action, -1.0, 1.0) * 0.5 * (hi - lo)
+
+
+def action_from_target(target: np.ndarray) -> np.ndarray:
+    """The env action that commands a position target (the inverse, unclipped)."""
+    lo, hi = actuator_ranges().T
+    return (np.asarray(target) - 0.5 * (lo + hi)) / (0.5 * (hi - lo))
 
 
 class DoorSim:
@@ -118,6 +137,8 @@ class DoorSim:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` MuJoCo steps (2 ms; 5 are one env step); raises :class:`Blowup`."""
+        if n <= 0:
+            return
         m, d = self.model, self.data
         mujoco.mj_step(m, d, nstep=n)
         mujoco.mj_rnePostConstraint(m, d)
@@ -176,4 +197,11 @@ class DoorSim:
         return ModelRenderer(self.model, self.task.cameras, size)
 
 
-__all__ = ["DoorSim", "make_env", "seeded_door_pos"]
+__all__ = [
+    "DoorSim",
+    "action_from_target",
+    "actuator_ranges",
+    "make_env",
+    "seeded_door_pos",
+    "target_from_action",
+]

@@ -29,7 +29,7 @@ from shared.messages import (
     StepReply,
     StepRequest,
 )
-from shared.messages.physics import MAX_STEP_TARGETS
+from shared.messages.physics import MAX_STEP_TARGETS, DoorResetRequest, DoorScene
 
 log = logging.getLogger("mm.physics_client")
 
@@ -77,9 +77,10 @@ class PhysicsClient:
             )
         return info
 
-    def reset(self, request: ResetRequest) -> SceneDescription:
+    def reset(self, request: ResetRequest | DoorResetRequest) -> SceneDescription | DoorScene:
+        """Reset to the scene of the request (the task's: its reply type follows)."""
         raw = self._query(keys.physics_reset(self.hand), request.encode())
-        return SceneDescription.decode(raw)
+        return type(request).reply.decode(raw)
 
     def step(self, targets: Any, n_steps: int) -> list[HandState]:
         """One state per target (each held ``n_steps``); no targets: hold for ``n_steps``.

@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "record": "services.datasource.cli",
     "train": "services.trainer.cli",
     "turn": "services.controller.cli",
+    "evaluate": "services.controller.evaluate",
     "demo": "services.demo.command",
 }
 

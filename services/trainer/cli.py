@@ -19,14 +19,18 @@ HELP = "build a Manipulation Manifold from a dataset file (paper or structured m
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataset", required=True, help="dataset file (.npz, docs/dataset.md)")
+    parser.add_argument(
+        "--dataset",
+        help="dataset file (.npz, docs/dataset.md); default: the task's vendored "
+        "demonstrations (door-opening: DAPG's 25 human ones)",
+    )
     parser.add_argument(
         "--method",
         choices=(*METHODS, "both"),
         default="paper",
         help="construction method (both: NAME-paper and NAME-structured, one table)",
     )
-    parser.add_argument("--name", required=True, help="store name of the manifold")
+    parser.add_argument("--name", help="store name of the manifold (default: the task's name)")
     parser.add_argument("--task", default=DEFAULT_TASK)
     parser.add_argument("--json", action="store_true", help="print the reply(s) as JSON only")
     parser.add_argument("--no-upload", action="store_true", help="do not upload to the store")
@@ -69,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     from shared.dataset import Dataset, DatasetError
     from shared.evaluation import table
 
+    args.name = args.name or args.task
+    if args.dataset is None:
+        return _run_vendored(args)
     try:
         dataset = Dataset.load(args.dataset)
     except DatasetError as exc:
@@ -119,4 +126,63 @@ def run(args: argparse.Namespace) -> int:
     for r in replies:
         stored = f"stored as {r.name} version {r.version}" if r.uploaded else "not uploaded"
         print(f"{r.name} ({r.method}): {r.n_samples} samples, {r.n_sequences} sequences; {stored}")
+    return 0
+
+
+def _run_vendored(args: argparse.Namespace) -> int:
+    """Train the task's learner on its vendored demonstrations and store the manifold."""
+    from services.trainer.jobs import store_upload
+    from shared import tasks
+    from shared.errors import InputError
+    from shared.store_client import StoreError
+
+    try:
+        task = tasks.get(args.task)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if task.learner is None:
+        print(
+            f"error: --dataset is required: {task.name} has no vendored demonstrations "
+            "(record some: manifolds record --out demos.npz)",
+            file=sys.stderr,
+        )
+        return 2
+    bar = ProgressBar(f"{args.name} ({task.name})")
+    bar("load", 0.0, f"the demonstrations in {task.demonstrations}")
+    try:
+        manifold, metrics = task.learner_function()(
+            task, run_evaluation=not args.no_eval, progress=bar
+        )
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    version = None
+    if not args.no_upload:
+        bar("upload", 0.97, "uploading to the store")
+        try:
+            version = store_upload(
+                args.name, manifold, task=task.name, method=manifold.method, metrics=metrics
+            )
+        except StoreError as exc:
+            print(f"error: {exc} (use --no-upload to train without the store)", file=sys.stderr)
+            return 1
+    bar("done", 1.0, f"{args.name}: done")
+    reply = {
+        "name": args.name,
+        "version": version,
+        "method": manifold.method,
+        "task": task.name,
+        "uploaded": version is not None,
+        "n_samples": manifold.n_samples,
+        "parameters": manifold.param_names,
+        "metrics": metrics,
+    }
+    if args.json:
+        print(json.dumps(reply, indent=2))
+        return 0
+    for key, value in metrics.items():
+        print(f"{key:>22}: {value:.4g}")
+    stored = f"stored as {args.name} version {version}" if version else "not uploaded"
+    print(f"{args.name} ({task.name}): {manifold.n_samples} samples; {stored}")
     return 0

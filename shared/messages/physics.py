@@ -149,6 +149,11 @@ class SceneDescription(Message):
     t: FiniteFloat = Field(description="simulation time after the reset [s] (0)")
 
 
+# what a reset request's reply is
+ResetRequest.reply = SceneDescription  # type: ignore[attr-defined]
+DoorResetRequest.reply = DoorScene  # type: ignore[attr-defined]
+
+
 # --- info ---------------------------------------------------------------------------------
 class ClockStats(Message):
     clock: Literal["realtime", "lockstep"]
@@ -205,7 +210,9 @@ class StepRequest(Request):
     targets: Annotated[list[Posture], Field(max_length=MAX_STEP_TARGETS)] = Field(
         default_factory=list
     )
-    n_steps: Annotated[int, Field(ge=1, le=MAX_STEPS_PER_TARGET)] = 2
+    n_steps: Annotated[int, Field(ge=0, le=MAX_STEPS_PER_TARGET)] = Field(
+        default=2, description="steps per target; 0 with no targets: the current state"
+    )
 
 
 class StepReply(Message):

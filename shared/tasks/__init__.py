@@ -64,6 +64,9 @@ class Task:
     #: joints a posture error is measured over (the hand: not an arm that moves with it)
     error_joints: slice = field(default_factory=lambda: slice(None))
     demonstrations: Path | None = None  # vendored recordings, if the task has any
+    #: "module:function" that learns the task's manifold from its vendored recordings:
+    #: ``learn(task, *, run_evaluation, progress) -> (Manifold, metrics)``
+    learner: str | None = None
 
     @property
     def posture_dim(self) -> int:
@@ -104,6 +107,11 @@ class Task:
 
     def reset_request_class(self) -> type:
         return _load(self.reset_request)
+
+    def learner_function(self) -> Any:
+        if self.learner is None:
+            raise InputError(f"{self.name} has no learner for vendored demonstrations", "task")
+        return _load(self.learner)
 
     def describe(self) -> dict[str, Any]:
         """What physics ``info`` says about the task."""

@@ -34,6 +34,13 @@ DRAW_BOX = np.array([[-0.3, -0.2], [0.25, 0.35], [0.252, 0.35]])
 DOOR_POS_BOX = np.array([[-0.35, -0.05], [0.15, 0.45], [0.2, 0.45]])
 DOOR_POS_NAMES = ("door_x", "door_y", "door_z")
 
+#: the handle site relative to the door body with the door closed [m] (the model's; a
+#: controller infers the door position from the handle position physics reports)
+HANDLE_OFFSET = np.array([0.29, -0.15, -0.025])
+#: the latch counts as turned, and the door as opening, beyond these [rad]
+LATCH_TURNED_RAD = 0.3
+HINGE_OPENING_RAD = 0.2
+
 FRAME_SKIP = 5  # MuJoCo steps per env step (2 ms each)
 STEP_S = 0.01  # one env step [s]
 EPISODE_STEPS = 200  # the env's episode length (its TimeLimit)
@@ -64,6 +71,7 @@ SPEC = Task(
     cameras=("fixed", "vil_camera"),
     error_joints=slice(len(ARM_JOINTS), None),
     demonstrations=DEMONSTRATIONS_DIR,
+    learner="shared.door_learning:learn_vendored",
 )
 
 __all__ = [
@@ -74,6 +82,9 @@ __all__ = [
     "DRAW_BOX",
     "EPISODE_STEPS",
     "FRAME_SKIP",
+    "HANDLE_OFFSET",
+    "HINGE_OPENING_RAD",
+    "LATCH_TURNED_RAD",
     "JOINT_NAMES",
     "JOINT_RANGES",
     "SPEC",

@@ -1,0 +1,208 @@
+"""``manifolds evaluate``: seeded, randomised trials of every method through physics.
+
+``--task door-opening``: each trial is one env episode (200 steps of 10 ms) with the door
+where the env's own reset draws it for that seed; every method runs the same seeds on the
+same physics service in one run. The manifold comes from the store (``--manifold``, by
+default the name ``manifolds train --task door-opening`` stores it under); the baselines
+are built from the same 25 demonstrations at start. A success rate comes with its 95 %
+Wilson interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.controller import door as door_methods
+from shared import dapg, tasks
+from shared.bus import BusError, open_session
+from shared.door_learning import VENDORED_FILE, prepare
+from shared.errors import ManifoldsError
+from shared.physics_client import PhysicsClient
+from shared.settings import BusSettings, load
+from shared.stats import wilson_interval
+from shared.store_client import StoreClient, StoreError
+from shared.tasks import door_opening as door
+
+log = logging.getLogger("mm.evaluate")
+
+HELP = "run seeded, randomised trials of every method through physics and report success rates"
+#: where ``manifolds train --task door-opening`` stores the door manifold
+DEFAULT_DOOR_MANIFOLD = door.TASK
+#: the physics service's hand id for the door (MM_PHYSICS_HAND=door MM_PHYSICS_TASK=door-opening)
+DEFAULT_DOOR_HAND = "door"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", default=door.TASK, choices=[door.TASK], help="the task")
+    parser.add_argument("--trials", type=int, default=100, help="trials per method (100)")
+    parser.add_argument("--seed", type=int, default=1000, help="first env seed (1000)")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(door_methods.METHODS),
+        choices=door_methods.METHODS,
+        help="methods to run (default: all)",
+    )
+    parser.add_argument(
+        "--manifold",
+        default=DEFAULT_DOOR_MANIFOLD,
+        help=f"store name of the door manifold, NAME or NAME:VERSION ({DEFAULT_DOOR_MANIFOLD})",
+    )
+    parser.add_argument(
+        "--hand",
+        default=DEFAULT_DOOR_HAND,
+        help=f"physics hand id running the task ({DEFAULT_DOOR_HAND})",
+    )
+    parser.add_argument("--plot", metavar="PNG", help="write success over door position here")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+
+
+def _manifold(spec: str):
+    name, _, version = spec.partition(":")
+    with StoreClient() as store:
+        manifold, v = store.load_manifold(name, int(version) if version else None)
+    if manifold.task != door.TASK:
+        raise ManifoldsError(f"manifold {name} v{v} is for {manifold.task}, not {door.TASK}")
+    return manifold, v
+
+
+def summarise(trials: list[door_methods.Trial]) -> dict[str, Any]:
+    n = len(trials)
+    k = sum(t.success for t in trials)
+    lo, hi = wilson_interval(k, n)
+    steps = [t.steps_to_success for t in trials if t.success]
+    dapg_k = sum(t.steps_open > door_methods.DAPG_OPEN_STEPS for t in trials)
+    return {
+        "trials": n,
+        "successes": k,
+        "success_rate": k / n if n else 0.0,
+        "wilson95": [round(lo, 4), round(hi, 4)],
+        "max_hinge_mean": float(np.mean([t.max_hinge for t in trials])),
+        "steps_to_success_median": float(np.median(steps)) if steps else None,
+        "dapg_successes": dapg_k,
+        "per_trial": [t.summary() for t in trials],
+    }
+
+
+def evaluate(
+    physics: PhysicsClient,
+    policies: dict[str, door_methods.Policy],
+    seeds: list[int],
+    progress: Any = None,
+) -> dict[str, list[door_methods.Trial]]:
+    results: dict[str, list[door_methods.Trial]] = {}
+    for name, policy in policies.items():
+        t0 = time.perf_counter()
+        results[name] = []
+        for i, seed in enumerate(seeds):
+            results[name].append(door_methods.run_trial(physics, policy, seed))
+            if progress is not None:
+                progress(name, i + 1, len(seeds))
+        ok = sum(t.success for t in results[name])
+        log.info("%s: %d/%d in %.1f s", name, ok, len(seeds), time.perf_counter() - t0)
+    return results
+
+
+def plot(results: dict[str, dict[str, Any]], path: str | Path) -> Path:
+    from matplotlib.figure import Figure
+
+    methods = list(results)
+    fig = Figure(figsize=(3.2 * len(methods), 3.4))
+    for i, name in enumerate(methods):
+        ax = fig.add_subplot(1, len(methods), i + 1)
+        rows = results[name]["per_trial"]
+        pos = np.array([r["door_pos"] for r in rows])
+        ok = np.array([r["success"] for r in rows])
+        ax.scatter(pos[ok, 0], pos[ok, 2], c="tab:green", s=14, label="opened")
+        ax.scatter(pos[~ok, 0], pos[~ok, 2], c="tab:red", marker="x", s=18, label="failed")
+        r = results[name]
+        ax.set_title(f"{name}\n{r['successes']}/{r['trials']}", fontsize=9)
+        ax.set_xlabel("door x [m]")
+        if i == 0:
+            ax.set_ylabel("door z [m]")
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.trials < 1 or args.trials > 10_000:
+        print("error: --trials must be within 1..10000", file=sys.stderr)
+        return 2
+    task = tasks.get(args.task)
+    demos = prepare(dapg.load(task.demonstrations / VENDORED_FILE))
+    manifold = version = None
+    needs_manifold = any(m.startswith("manifold") for m in args.methods)
+    try:
+        if needs_manifold:
+            manifold, version = _manifold(args.manifold)
+    except StoreError as exc:
+        print(
+            f"error: {exc}\n(train it first: manifolds train --task {task.name})", file=sys.stderr
+        )
+        return 2
+    except ManifoldsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not args.json:
+        print(f"building the baselines from {len(demos)} demonstrations ...", file=sys.stderr)
+    policies = door_methods.policies(manifold, demos, args.methods, seed=args.seed)
+    seeds = list(range(args.seed, args.seed + args.trials))
+
+    def progress(name: str, done: int, total: int) -> None:
+        if not args.json and (done == total or done % 10 == 0):
+            print(f"  {name}: {done}/{total} trials", file=sys.stderr, flush=True)
+
+    try:
+        with open_session(load(BusSettings)) as session:
+            physics = PhysicsClient(session, args.hand)
+            info = physics.info()
+            if info.task.get("name") != task.name:
+                print(
+                    f"error: physics {args.hand} runs {info.task.get('name')}, not {task.name} "
+                    f"(start one: MM_PHYSICS_HAND={args.hand} MM_PHYSICS_TASK={task.name} "
+                    "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
+                    file=sys.stderr,
+                )
+                return 2
+            results = evaluate(physics, policies, seeds, progress)
+    except BusError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    report = {
+        "task": task.name,
+        "seed": args.seed,
+        "trials": args.trials,
+        "success_rule": task.success_rule,
+        "manifold": None if version is None else f"{args.manifold.partition(':')[0]}:{version}",
+        "methods": {name: summarise(trials) for name, trials in results.items()},
+    }
+    if args.plot:
+        plot(report["methods"], args.plot)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"\n{task.name}: {args.trials} episodes per method, env seeds {seeds[0]}..{seeds[-1]}")
+    print(
+        "| method | opened | rate | 95 % Wilson | max hinge [rad] | steps to open | DAPG rule (>25 steps open) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name, r in report["methods"].items():
+        lo, hi = r["wilson95"]
+        med = r["steps_to_success_median"]
+        print(
+            f"| {name} | {r['successes']}/{r['trials']} | {r['success_rate']:.2f} | "
+            f"{lo:.2f}-{hi:.2f} | {r['max_hinge_mean']:.2f} | "
+            f"{'-' if med is None else f'{med:.0f}'} | {r['dapg_successes']}/{r['trials']} |"
+        )
+    return 0
