@@ -1,0 +1,96 @@
+"""`manifolds train --task door-opening` and `manifolds evaluate` end to end: a real router,
+store (SQLite) and door physics (lockstep), the commands as subprocesses."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from shared.tasks import door_opening as door
+from tests.utils import REPO, free_port, python_module
+
+pytestmark = pytest.mark.slow
+
+
+def _env(endpoint: str, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    return {**env, "MM_BUS_CONNECT": endpoint, **extra}
+
+
+@pytest.fixture(scope="module")
+def services(router_endpoint: str, tmp_path_factory) -> Iterator[dict[str, str]]:
+    port = free_port()
+    data = tmp_path_factory.mktemp("store")
+    store_env = _env(router_endpoint, MM_STORE_DATA_DIR=str(data), MM_STORE_PORT=str(port),
+                     MM_STORE_BUS="false")  # fmt: skip
+    physics_env = _env(router_endpoint, MM_PHYSICS_HAND="door", MM_PHYSICS_TASK=door.TASK,
+                       MM_PHYSICS_CLOCK="lockstep", MM_BUS_INSTANCE="door-eval")  # fmt: skip
+    cap_env = _env(router_endpoint, MM_PHYSICS_HAND="capeval", MM_PHYSICS_CLOCK="lockstep",
+                   MM_BUS_INSTANCE="cap-eval")  # fmt: skip
+    with (
+        python_module("services.store", env=store_env) as store,
+        python_module("services.physics", env=physics_env) as physics,
+        python_module("services.physics", env=cap_env) as cap_physics,
+    ):
+        for proc, line in ((store, "store ready"), (physics, "physics ready"),
+                           (cap_physics, "physics ready")):  # fmt: skip
+            proc.wait_for_line(line, timeout=60)
+        yield _env(router_endpoint, MM_STORE_URL=f"http://127.0.0.1:{port}")
+        assert physics.alive(), physics.output[-2000:]
+
+
+def _manifolds(env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        env=env, cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+
+
+def test_a_missing_manifold_is_a_clear_error_not_a_retrain(services: dict[str, str]) -> None:
+    res = _manifolds(services, "evaluate", "--trials", "1", "--manifold", "no-such-door")
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "no-such-door" in res.stderr and "manifolds train --task door-opening" in res.stderr
+
+
+def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) -> None:
+    res = _manifolds(services, "train", "--task", door.TASK, "--no-eval", "--json")
+    assert res.returncode == 0, res.stdout + res.stderr
+    trained = json.loads(res.stdout)
+    assert trained["name"] == door.TASK and trained["version"] == 1
+    assert trained["parameters"] == list(door.DOOR_POS_NAMES)
+
+    plot = tmp_path / "door.png"
+    res = _manifolds(services, "evaluate", "--trials", "2", "--seed", "3", "--methods",
+                     "manifold", "replay-nearest", "--json", "--plot", str(plot))  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    report = json.loads(res.stdout)
+    assert report["task"] == door.TASK and report["seed"] == 3
+    assert report["manifold"] == f"{door.TASK}:1"
+    assert set(report["methods"]) == {"manifold", "replay-nearest"}
+    for r in report["methods"].values():
+        assert r["trials"] == 2 and 0 <= r["successes"] <= 2
+        assert r["success_rate"] == r["successes"] / 2
+        lo, hi = r["wilson95"]
+        assert 0.0 <= lo <= r["success_rate"] <= hi <= 1.0
+        seeds = [t["seed"] for t in r["per_trial"]]
+        assert seeds == [3, 4]
+        for t in r["per_trial"]:
+            assert (t["steps_to_success"] is not None) == t["success"]
+            assert t["success"] == (t["max_hinge"] >= door.SUCCESS_HINGE_RAD)
+    # the same seeds put the door in the same places for every method
+    doors = [[t["door_pos"] for t in r["per_trial"]] for r in report["methods"].values()]
+    assert doors[0] == doors[1]
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_physics_of_another_task_is_refused(services: dict[str, str]) -> None:
+    res = _manifolds(services, "evaluate", "--trials", "1", "--methods", "replay-nearest",
+                     "--hand", "capeval")  # fmt: skip
+    assert res.returncode == 2
+    assert "runs cap-turning, not door-opening" in res.stderr
