@@ -197,7 +197,31 @@ class DoorSim:
         return ModelRenderer(self.model, self.task.cameras, size)
 
 
+def render_replay(
+    qpos: np.ndarray,
+    door_pos: np.ndarray,
+    *,
+    camera: str | None = None,
+    size: tuple[int, int] = (480, 360),
+    every: int = 2,
+) -> list[np.ndarray]:
+    """Frames of a recorded episode: every ``every``-th row of ``qpos`` (steps, 30) drawn
+    with the door at ``door_pos`` (kinematics only)."""
+    sim = DoorSim(DoorResetRequest(door_pos=[float(v) for v in door_pos]))
+    renderer = sim.make_renderer(size)
+    try:
+        frames = []
+        for row in np.asarray(qpos)[::every]:
+            sim.data.qpos[: len(row)] = row
+            mujoco.mj_forward(sim.model, sim.data)
+            frames.append(renderer.render(sim.data, camera))
+        return frames
+    finally:
+        renderer.close()
+
+
 __all__ = [
+    "render_replay",
     "DoorSim",
     "action_from_target",
     "actuator_ranges",

@@ -146,9 +146,11 @@ class Trial:
     steps_to_success: int | None
     steps_open: int  # steps with the hinge >= 1.35 rad (DAPG counts > 25)
     hinge: list[float] = field(default_factory=list, repr=False)
+    #: (steps, 30) the scene's joint positions (28 posture, hinge, latch), for a replay
+    qpos: np.ndarray | None = field(default=None, repr=False)
 
     def summary(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items() if k != "hinge"}
+        return {k: v for k, v in asdict(self).items() if k not in ("hinge", "qpos")}
 
 
 def run_trial(
@@ -175,6 +177,7 @@ def run_trial(
         steps_to_success=int(opened[0]) + 1 if opened.size else None,
         steps_open=int(opened.size),
         hinge=hinge.tolist(),
+        qpos=np.array([[*s.q, s.door.hinge, s.door.latch] for s in states]),
     )
 
 

@@ -62,6 +62,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"physics hand id running the task ({DEFAULT_DOOR_HAND})",
     )
     parser.add_argument("--plot", metavar="PNG", help="write success over door position here")
+    parser.add_argument(
+        "--trajectories",
+        metavar="DIR",
+        help="write the first success and first failure of each method as "
+        "DIR/<method>-<success|failure>.npz (qpos per step, door position, seed) for replays",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
 
@@ -109,6 +115,23 @@ def evaluate(
         ok = sum(t.success for t in results[name])
         log.info("%s: %d/%d in %.1f s", name, ok, len(seeds), time.perf_counter() - t0)
     return results
+
+
+def save_trajectories(results: dict[str, list[door_methods.Trial]], out: str | Path) -> dict:
+    """The first success and the first failure of each method, as npz files."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    saved: dict[str, dict[str, str]] = {}
+    for name, trials in results.items():
+        for outcome, want in (("success", True), ("failure", False)):
+            trial = next((t for t in trials if t.success == want), None)
+            if trial is None or trial.qpos is None:
+                continue
+            path = out / f"{name}-{outcome}.npz"
+            np.savez(path, qpos=trial.qpos, door_pos=np.asarray(trial.door_pos),
+                     seed=np.int64(trial.seed), max_hinge=np.float64(trial.max_hinge))  # fmt: skip
+            saved.setdefault(name, {})[outcome] = str(path)
+    return saved
 
 
 def plot(results: dict[str, dict[str, Any]], path: str | Path) -> Path:
@@ -189,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.plot:
         plot(report["methods"], args.plot)
+    if args.trajectories:
+        report["trajectories"] = save_trajectories(results, args.trajectories)
     if args.json:
         print(json.dumps(report))
         return 0

@@ -10,6 +10,7 @@ and intermediate radii with both manifolds, writes ``<out>/README.md`` and
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 HELP = "record, train, turn and report, end to end on one machine (writes report/)"
@@ -25,6 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycles", type=int, default=None, help="turning cycles per radius")
     parser.add_argument("--physics-speed", type=float, default=None,
                         help="real-time physics speed factor for the turns (default 4)")  # fmt: skip
+    parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                        help="tasks to run: cap-turning [door-opening] (default: both; "
+                        "--quick: cap-turning)")  # fmt: skip
+    parser.add_argument("--door-trials", type=int, default=None,
+                        help="door episodes per method (default 50, --quick 10)")  # fmt: skip
     parser.add_argument("--router-port", type=int, default=None, help="default: a free port")
     parser.add_argument("--store-port", type=int, default=None, help="default: a free port")
 
@@ -33,9 +39,14 @@ def run(args: argparse.Namespace) -> int:
     from services.demo.config import DemoConfig
     from services.demo.pipeline import run as run_pipeline
 
-    cfg = DemoConfig.make(
-        quick=args.quick, out=args.out, fresh=args.fresh, cycles=args.cycles,
-        physics_speed=args.physics_speed, router_port=args.router_port,
-        store_port=args.store_port,
-    )  # fmt: skip
+    try:
+        cfg = DemoConfig.make(
+            quick=args.quick, out=args.out, fresh=args.fresh, cycles=args.cycles,
+            physics_speed=args.physics_speed, router_port=args.router_port,
+            store_port=args.store_port, tasks=tuple(args.tasks) if args.tasks else None,
+            door_trials=args.door_trials,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return run_pipeline(cfg)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 from shared.messages.trainer import METHODS
 from shared.tasks.cap_turning import DEFAULT_RADII_CM, TURN_RADII_CM
+from shared.tasks.cap_turning import TASK as CAP_TASK
+from shared.tasks.door_opening import TASK as DOOR_TASK
 
 FIG5_RADII = (2.0, 2.75)  # the paper's Fig. 5
 
@@ -27,6 +29,10 @@ class DemoConfig:
     router_port: int | None = None
     store_port: int | None = None
     timeout_s: float = 90.0  # per child, to be alive
+    #: the tasks run: cap turning (the paper's, always) and door opening (DAPG's human data)
+    tasks: tuple[str, ...] = (CAP_TASK, DOOR_TASK)
+    door_trials: int = 50  # seeded episodes per method
+    door_seed: int = 1000
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -38,10 +44,21 @@ class DemoConfig:
                 turn_radii=(2.0, 2.75, 3.0),
                 cycles=2,
                 playback_cycles=1,
+                tasks=(CAP_TASK,),
+                door_trials=10,
             )
             base.update({k: v for k, v in kw.items() if v is not None})
             return cls(quick=True, **base)
         return cls(**{k: v for k, v in kw.items() if v is not None})
+
+    def __post_init__(self) -> None:
+        self.tasks = tuple(dict.fromkeys(self.tasks))
+        unknown = set(self.tasks) - {CAP_TASK, DOOR_TASK}
+        if unknown:
+            raise ValueError(f"unknown tasks {sorted(unknown)}; tasks: {CAP_TASK}, {DOOR_TASK}")
+        if CAP_TASK not in self.tasks:
+            # the report is built around the paper's task; the door adds a section to it
+            raise ValueError(f"the demo always runs {CAP_TASK}; add {DOOR_TASK} to it")
 
     @property
     def data_dir(self) -> Path:

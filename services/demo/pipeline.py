@@ -31,17 +31,21 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
 from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
 from services.demo.system import REC_HAND, TURN_HAND, DemoSystem
 from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
+from shared.tasks.door_opening import TASK as DOOR_TASK
 
 log = logging.getLogger("mm.demo")
 
 STAGES = [
-    "services", "record", "train", "baseline", "playback", "turn", "figures", "shutdown", "report",
+    "services", "record", "train", "baseline", "playback", "turn", "figures", "door", "shutdown",
+    "report",
 ]  # fmt: skip
 TASK = DEFAULT_TASK  # the demo's task
 PLAYBACK_STEPS = 200  # postures per cycle asked of each model (resampled to 250 Hz)
@@ -120,7 +124,9 @@ class Pipeline:
         self.cfg = cfg
         self.out = Path(cfg.out).resolve()
         self.data = self.out / "data"
-        self.progress = Progress(STAGES, stream=stream)
+        self.progress = Progress(
+            [st for st in STAGES if st != "door" or DOOR_TASK in cfg.tasks], stream=stream
+        )
         self.stop = threading.Event()
         self.results: dict[str, Any] = {"config": cfg.describe()}
         self.system: DemoSystem | None = None
@@ -159,6 +165,9 @@ class Pipeline:
                 self.stage_turn(s)
             with p.stage("figures") as s:
                 self.stage_figures(s)
+            if DOOR_TASK in self.cfg.tasks:
+                with p.stage("door") as s:
+                    self.stage_door(s)
             with p.stage("shutdown") as s:
                 self.shutdown(s)
             with p.stage("report") as s:
@@ -629,6 +638,50 @@ class Pipeline:
         fig5.video(Path(t["telemetry"]), fig_dir / name, cap_radius_cm=r, cache_dir=cache_dir)
         self.results["video_of"] = {"method": m, "radius_cm": r}
         return name
+
+    # --- door opening ---------------------------------------------------------------------
+    def stage_door(self, s: Stage) -> None:
+        """Door opening from DAPG's human demonstrations: train, evaluate every method over
+        seeded episodes through a lockstep door physics, replay a success and a failure."""
+        from shared import render
+        from shared.door_sim import render_replay
+
+        cfg, system = self.cfg, self.system
+        fig_dir = self.out / "figures"
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        steps = 4
+        s.update(0, steps, "door physics (lockstep)")
+        system.start(system.door_children(), cfg.timeout_s, self.stop)
+        s.update(1, steps, "training the door manifold from 25 human demonstrations")
+        trained = json.loads(system.run_cli("train", "--task", DOOR_TASK, "--json"))
+        s.log(
+            f"door manifold v{trained['version']}: leave-one-demonstration-out "
+            f"{trained['metrics']['lodo_rms_deg']:.2f} deg (ProMP "
+            f"{trained['metrics']['lodo_rms_deg_promp']:.2f} deg)"
+        )
+        s.update(2, steps, f"{cfg.door_trials} seeded episodes per method")
+        plot = fig_dir / "door-evaluation.png"
+        report = json.loads(system.run_cli(
+            "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
+            "--seed", str(cfg.door_seed), "--json", "--plot", str(plot),
+            "--trajectories", str(self.data / "door-trajectories"),
+        ))  # fmt: skip
+        s.update(3, steps, "MP4 of a success and a failure of the manifold")
+        videos = {}
+        for outcome, path in report.get("trajectories", {}).get("manifold", {}).items():
+            with np.load(path) as t:
+                frames = render_replay(t["qpos"], t["door_pos"], size=(480, 360), every=2)
+                name = f"door-manifold-{outcome}.mp4"
+                render.write_mp4(frames, fig_dir / name, fps=50)
+                videos[outcome] = {"file": name, "seed": int(t["seed"]),
+                                   "max_hinge": float(t["max_hinge"])}  # fmt: skip
+        for m in report["methods"].values():
+            m.pop("per_trial", None)  # the report keeps the summary; the plot shows each trial
+        self.results["door"] = {
+            "trained": trained, "evaluation": report, "plot": plot.name, "videos": videos,
+        }  # fmt: skip
+        k = report["methods"].get("manifold", {})
+        s.note = f"manifold {k.get('successes')}/{k.get('trials')} opened"
 
     # --- shutdown and report ----------------------------------------------------------------
     def shutdown(self, s: Stage) -> None:

@@ -413,6 +413,8 @@ def blocks(results: dict) -> list[Block]:
         )
     )
     out.append(("table", *success_table(results)))
+    if results.get("door"):
+        out += door_blocks(results["door"])
     out.append(("h2", "Comparison with Steffen, Haschke, Ritter (IROS 2008)"))
     out += comparison(results)
     out.append(("h2", "Timings"))
@@ -429,6 +431,42 @@ def blocks(results: dict) -> list[Block]:
         ),
         "raw results: results.json; service logs: data/logs/; telemetry: data/telemetry/",
     ]))  # fmt: skip
+    return out
+
+
+def door_blocks(door: dict) -> list[Block]:
+    """The door-opening section: DAPG's 25 human demonstrations, every method's episodes."""
+    ev, tr = door["evaluation"], door["trained"]
+    m = tr["metrics"]
+    out: list[Block] = [("h2", "Second task: opening a door from 25 human demonstrations")]
+    out.append((
+        "p",
+        f"The door manifold (time x door position x, y, z) was trained from DAPG's 25 "
+        f"human demonstrations (Adroit hand on a 4-DoF arm, 28 joints; data/dapg-door) "
+        f"and stored as {tr['name']} v{tr['version']}. Leave-one-demonstration-out error over "
+        f"the 24 hand joints: **{m['lodo_rms_deg']:.2f} deg** RMS (contextual ProMP "
+        f"{m['lodo_rms_deg_promp']:.2f} deg). Every method ran the same {ev['trials']} "
+        f"env-seeded episodes (seeds {ev['seed']}..{ev['seed'] + ev['trials'] - 1}, 200 steps "
+        f"of 10 ms) through a lockstep door physics; success: {ev['success_rule']}.",
+    ))  # fmt: skip
+    head = ["method", "opened", "rate", "95 % Wilson", "max hinge [rad]", "steps to open",
+            "DAPG rule (>25 steps open)"]  # fmt: skip
+    rows = []
+    for name, r in ev["methods"].items():
+        lo, hi = r["wilson95"]
+        rows.append([
+            name, f"{r['successes']}/{r['trials']}", _f(r["success_rate"]), f"{lo:.2f}-{hi:.2f}",
+            _f(r["max_hinge_mean"]), _f(r["steps_to_success_median"], "{:.0f}"),
+            f"{r['dapg_successes']}/{r['trials']}",
+        ])  # fmt: skip
+    out.append(("table", head, rows))
+    out.append(("img", f"figures/{door['plot']}",
+                "Success over door position (x horizontally, z vertically), one panel per "
+                "method: green opened, red failed."))  # fmt: skip
+    for outcome, v in door.get("videos", {}).items():
+        out.append(("video", f"figures/{v['file']}",
+                    f"The manifold strategy, a {outcome} (seed {v['seed']}, hinge reached "
+                    f"{v['max_hinge']:.2f} rad)."))  # fmt: skip
     return out
 
 

@@ -17,17 +17,20 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import subprocess
 import sys
 import threading
 from pathlib import Path
 
 from shared.errors import UnavailableError
 from shared.supervisor import Child, Supervisor
+from shared.tasks.door_opening import TASK as DOOR_TASK
 
 log = logging.getLogger("mm.demo")
 
 REC_HAND = "rec"
 TURN_HAND = "rh"
+DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses by default
 
 
 class ChildError(UnavailableError):
@@ -118,6 +121,28 @@ class DemoSystem:
             ),
             self._child("controller", "services.controller", "controller"),
         ]  # fmt: skip
+
+    def door_children(self) -> list[Child]:
+        """Physics of the door-opening task, lockstep (the evaluation's episodes)."""
+        return [
+            self._child(
+                "physics-door", "services.physics", "physics", DOOR_HAND,
+                MM_PHYSICS_HAND=DOOR_HAND, MM_PHYSICS_TASK=DOOR_TASK, MM_PHYSICS_CLOCK="lockstep",
+                MM_BUS_INSTANCE=DOOR_HAND,
+            ),
+        ]  # fmt: skip
+
+    def run_cli(self, *args: str, timeout_s: float = 1800.0) -> str:
+        """``manifolds <args>`` against this system; its stdout (ChildError if it fails)."""
+        res = subprocess.run(
+            [sys.executable, "-m", "services.cli", *args],
+            env=self.env, capture_output=True, text=True, timeout=timeout_s,
+        )  # fmt: skip
+        (self.log_dir / f"manifolds-{args[0]}.log").write_text(res.stderr)
+        if res.returncode != 0:
+            raise ChildError(f"manifolds {' '.join(args)} failed ({res.returncode}):\n"
+                             f"{res.stderr[-2000:]}")  # fmt: skip
+        return res.stdout
 
     def start_router(self, timeout_s: float, stop: threading.Event) -> None:
         (self.log_dir / "router.log").unlink(missing_ok=True)
