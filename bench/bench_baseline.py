@@ -45,7 +45,8 @@ def _row(name: str, fit_s: float, loro: dict[float, float], radii: list[float]) 
 
 
 def loro_table(ds) -> str:
-    from shared.promp import ContextualProMP, leave_one_radius_out, manifold_leave_one_radius_out
+    from services.demo.baseline import manifold_leave_one_radius_out, promp_leave_one_radius_out
+    from shared.promp import ContextualProMP
     from shared.ukr import limit_blas_threads
 
     inner = ds.radii[1:-1]
@@ -60,7 +61,7 @@ def loro_table(ds) -> str:
                 t0 = time.perf_counter()
                 ContextualProMP(nw, nc).fit(ds)
                 times.append(time.perf_counter() - t0)
-            loro = leave_one_radius_out(ds, n_weights_per_dim=nw, n_components=nc)
+            loro = promp_leave_one_radius_out(ds, n_weights_per_dim=nw, n_components=nc)
             lines.append(
                 _row(f"contextual ProMP ({nw} w/joint, {nc} comp.)", min(times), loro, inner)
             )
@@ -72,8 +73,8 @@ def loro_table(ds) -> str:
 
 # --- turning through the physics --------------------------------------------------------------
 def turning_table(ds, cycles: int = 3) -> str:
+    from services.demo.baseline import turning_comparison
     from shared import bus
-    from shared.promp import turning_comparison
     from shared.settings import BusSettings
     from shared.ukr import limit_blas_threads
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import time
 
-from bench.bench_physics import _free_port, _proc
+from bench._procs import free_port, service
 
 
 def main() -> None:
@@ -23,14 +23,14 @@ def main() -> None:
     from shared.settings import BusSettings
     from shared.tasks.cap_turning import DEFAULT_RADII_CM
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
     base.update(MM_ROUTER_LISTEN=endpoint, MM_BUS_CONNECT=endpoint, PYTHONUNBUFFERED="1")
     env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="bench")
     rows = []
     with (
-        _proc("services.cli.router", base, "router ready"),
-        _proc("services.physics", env, "physics ready"),
+        service("services.cli.router", base, "router ready"),
+        service("services.physics", env, "physics ready"),
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
         physics = PhysicsClient(session, "bench")
