@@ -40,7 +40,10 @@ FINGERTIPS: tuple[str, ...] = ("ff", "mf", "rf", "lf", "th")
 
 
 def joint_index(name: str) -> int:
-    """Index of a joint in the 24-D posture; accepts ``FFJ3`` or ``robot0:FFJ3``."""
+    """Index of a joint in the 24-D posture; accepts ``FFJ3`` or ``robot0:FFJ3``.
+
+    (Shadow's names, ``rh_FFJ4``, go through :func:`from_shadow_name`.)
+    """
     short = name.removeprefix(MODEL_PREFIX)
     try:
         return JOINT_NAMES.index(short)
@@ -198,3 +201,108 @@ def check_target(q: object, tolerance: float = TARGET_RANGE_TOLERANCE) -> np.nda
             f"[{JOINT_RANGES[i, 0]:g}, {JOINT_RANGES[i, 1]:g}] by more than {tolerance:g} rad"
         )
     return arr
+
+
+# --- Shadow Robot's joint names ------------------------------------------------------
+# Shadow Robot's own stack (sr_common, the Shadow docs) and MuJoCo Menagerie's
+# shadow_hand/right_hand.xml name the joints with the hand's prefix (``rh_``) and number
+# them one higher than the gymnasium-robotics model used here: our WRJ1 is Shadow's
+# rh_WRJ2, FFJ3 is rh_FFJ4, LFJ4 is rh_LFJ5, THJ0 is rh_THJ1. Checked joint by joint
+# against right_hand.xml (MuJoCo Menagerie, 2024; the palm frames coincide: the knuckle
+# and thumb-base offsets are the same in both models):
+# - three axes point the other way: the first- and middle-finger knuckles (Menagerie
+#   0 -1 0, ours 0 1 0; ring and little are 0 1 0 in both), the thumb's middle joint
+#   (THJ2: 0 -1 0 vs our THJ1 0 1 0) and the thumb's distal joint (rh_THJ1's body is
+#   turned -90 deg about z, so its axis 1 0 0 is 0 -1 0 in the parent frame, ours 0 1 0):
+#   for these Shadow's angle is minus ours (our THJ0 -1.571..0 is rh_THJ1 0..1.571);
+# - ranges differ for WRJ2 (-0.524..0.175 vs our -0.489..0.14), the proximal joints J3
+#   (-0.262..1.571 vs 0..1.571) and THJ2 (+-0.698 vs our THJ1 +-0.524); every other
+#   range is the same (to 0.0004 rad). Our range, sign applied, lies inside Shadow's.
+SHADOW_PREFIX = "rh_"
+
+# Per joint, in JOINT_NAMES order: (Shadow name without prefix, sign, Shadow range [rad]).
+_SHADOW_TABLE: tuple[tuple[str, float, tuple[float, float]], ...] = (
+    ("WRJ2", 1.0, (-0.523599, 0.174533)), ("WRJ1", 1.0, (-0.698132, 0.488692)),
+    ("FFJ4", -1.0, (-0.349066, 0.349066)), ("FFJ3", 1.0, (-0.261799, 1.5708)),
+    ("FFJ2", 1.0, (0.0, 1.5708)), ("FFJ1", 1.0, (0.0, 1.5708)),
+    ("MFJ4", -1.0, (-0.349066, 0.349066)), ("MFJ3", 1.0, (-0.261799, 1.5708)),
+    ("MFJ2", 1.0, (0.0, 1.5708)), ("MFJ1", 1.0, (0.0, 1.5708)),
+    ("RFJ4", 1.0, (-0.349066, 0.349066)), ("RFJ3", 1.0, (-0.261799, 1.5708)),
+    ("RFJ2", 1.0, (0.0, 1.5708)), ("RFJ1", 1.0, (0.0, 1.5708)),
+    ("LFJ5", 1.0, (0.0, 0.785398)), ("LFJ4", 1.0, (-0.349066, 0.349066)),
+    ("LFJ3", 1.0, (-0.261799, 1.5708)), ("LFJ2", 1.0, (0.0, 1.5708)), ("LFJ1", 1.0, (0.0, 1.5708)),
+    ("THJ5", 1.0, (-1.0472, 1.0472)), ("THJ4", 1.0, (0.0, 1.22173)),
+    ("THJ3", 1.0, (-0.20944, 0.20944)), ("THJ2", -1.0, (-0.698132, 0.698132)),
+    ("THJ1", -1.0, (-0.261799, 1.5708)),
+)  # fmt: skip
+
+SHADOW_JOINTS: tuple[str, ...] = tuple(name for name, _, _ in _SHADOW_TABLE)
+SHADOW_JOINT_NAMES: tuple[str, ...] = tuple(SHADOW_PREFIX + n for n in SHADOW_JOINTS)
+# Shadow angle = SHADOW_SIGNS * our angle, joint by joint.
+SHADOW_SIGNS = np.array([sign for _, sign, _ in _SHADOW_TABLE], dtype=np.float64)
+SHADOW_SIGNS.setflags(write=False)
+SHADOW_RANGES = np.array([rng for _, _, rng in _SHADOW_TABLE], dtype=np.float64)
+SHADOW_RANGES.setflags(write=False)
+
+
+def shadow_joint_names(hand: str = "rh") -> tuple[str, ...]:
+    """The 24 Shadow names for ``hand`` (``rh`` or ``lh``), in JOINT_NAMES order."""
+    if hand not in ("rh", "lh"):
+        raise ValueError(f"hand must be 'rh' or 'lh', got {hand!r}")
+    return tuple(f"{hand}_{n}" for n in SHADOW_JOINTS)
+
+
+def shadow_name(joint: str, hand: str = "rh") -> str:
+    """``FFJ3`` (or ``robot0:FFJ3``) -> ``rh_FFJ4``."""
+    return f"{hand}_{SHADOW_JOINTS[joint_index(joint)]}"
+
+
+def from_shadow_name(name: str) -> str:
+    """``rh_FFJ4`` (or ``lh_FFJ4``, or bare ``FFJ4``) -> our ``FFJ3``.
+
+    Raises ValueError listing the valid Shadow names.
+    """
+    short = name.removeprefix("rh_").removeprefix("lh_")
+    try:
+        return JOINT_NAMES[SHADOW_JOINTS.index(short)]
+    except ValueError:
+        raise ValueError(
+            f"unknown Shadow joint {name!r}; valid joints: {', '.join(SHADOW_JOINT_NAMES)}"
+        ) from None
+
+
+def to_shadow(q: np.ndarray) -> np.ndarray:
+    """(..., 24) postures in our convention -> Shadow's angles, same order [rad]."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[-1] != N_JOINTS:
+        raise ValueError(
+            f"posture must have {N_JOINTS} joints in its last axis, got shape {q.shape}"
+        )
+    return q * SHADOW_SIGNS
+
+
+def from_shadow(q: np.ndarray) -> np.ndarray:
+    """(..., 24) Shadow angles in JOINT_NAMES order -> our convention [rad]."""
+    return to_shadow(q)  # every sign is +-1: the map is its own inverse
+
+
+def shadow_order(names: list[str] | tuple[str, ...]) -> np.ndarray:
+    """Indices that put values named by Shadow (``rh_FFJ4`` ...) into JOINT_NAMES order.
+
+    ``values[shadow_order(names)]`` is the 24-vector in our order (Shadow's sign
+    convention still; apply :func:`from_shadow`). Every one of the 24 joints must be named
+    once; extra names (e.g. the tendon pseudo-joints ``rh_FFJ0``) are ignored.
+    Raises ValueError naming what is missing or repeated.
+    """
+    where: dict[str, int] = {}
+    for i, name in enumerate(names):
+        short = str(name).removeprefix("rh_").removeprefix("lh_")
+        if short not in SHADOW_JOINTS:
+            continue
+        if short in where:
+            raise ValueError(f"joint {name!r} is named twice")
+        where[short] = i
+    missing = [SHADOW_PREFIX + n for n in SHADOW_JOINTS if n not in where]
+    if missing:
+        raise ValueError(f"missing Shadow joints: {', '.join(missing)}")
+    return np.array([where[n] for n in SHADOW_JOINTS], dtype=np.intp)

@@ -259,6 +259,8 @@ class PhysicsCore:
         return PhysicsInfo(
             hand=s.hand,
             joint_names=list(hm.JOINT_NAMES),
+            shadow_joint_names=list(hm.SHADOW_JOINT_NAMES),  # the model is a right hand
+            shadow_joint_signs=[float(v) for v in hm.SHADOW_SIGNS],
             joint_ranges=[[float(lo), float(hi)] for lo, hi in hm.JOINT_RANGES],
             actuated_joints=list(hm.ACTUATED_JOINTS),
             fingertips=list(hm.FINGERTIPS),

@@ -102,6 +102,13 @@ class PhysicsInfo(Message):
 
     hand: str
     joint_names: list[str]
+    shadow_joint_names: list[str] = Field(
+        default_factory=list,
+        description="the same joints by Shadow Robot's names (rh_FFJ4 ...), docs/messages.md",
+    )
+    shadow_joint_signs: list[FiniteFloat] = Field(
+        default_factory=list, description="Shadow angle = sign * our angle, per joint"
+    )
     joint_ranges: list[list[FiniteFloat]] = Field(description="[[lo, hi] rad] per joint")
     actuated_joints: list[str]
     fingertips: list[str]

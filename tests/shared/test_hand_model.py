@@ -79,3 +79,70 @@ def test_unknown_joint_lists_the_valid_names() -> None:
         hm.joint_index("XXJ9")
     with pytest.raises(ValueError, match="no actuator"):
         hm.actuator_name("FFJ0")
+
+
+# Each joint's axis in MuJoCo Menagerie's shadow_hand/right_hand.xml, expressed in the
+# frame of the body it sits in as that body is placed in our model (the two models'
+# palm frames coincide). rh_THJ1's body is turned -90 deg about z: its axis 1 0 0 reads
+# 0 -1 0 here. Ordered as JOINT_NAMES.
+MENAGERIE_AXES = {
+    "rh_WRJ2": (0, 1, 0), "rh_WRJ1": (1, 0, 0),
+    "rh_FFJ4": (0, -1, 0), "rh_FFJ3": (1, 0, 0), "rh_FFJ2": (1, 0, 0), "rh_FFJ1": (1, 0, 0),
+    "rh_MFJ4": (0, -1, 0), "rh_MFJ3": (1, 0, 0), "rh_MFJ2": (1, 0, 0), "rh_MFJ1": (1, 0, 0),
+    "rh_RFJ4": (0, 1, 0), "rh_RFJ3": (1, 0, 0), "rh_RFJ2": (1, 0, 0), "rh_RFJ1": (1, 0, 0),
+    "rh_LFJ5": (0.573576, 0, 0.819152), "rh_LFJ4": (0, 1, 0), "rh_LFJ3": (1, 0, 0),
+    "rh_LFJ2": (1, 0, 0), "rh_LFJ1": (1, 0, 0),
+    "rh_THJ5": (0, 0, -1), "rh_THJ4": (1, 0, 0), "rh_THJ3": (1, 0, 0), "rh_THJ2": (0, -1, 0),
+    "rh_THJ1": (0, -1, 0),
+}  # fmt: skip
+
+
+def test_shadow_names_cover_all_24_joints_with_the_index_shift() -> None:
+    assert len(hm.SHADOW_JOINT_NAMES) == len(set(hm.SHADOW_JOINT_NAMES)) == 24
+    assert list(MENAGERIE_AXES) == list(hm.SHADOW_JOINT_NAMES)
+    for i, ours in enumerate(hm.JOINT_NAMES):
+        shadow = hm.SHADOW_JOINT_NAMES[i]
+        assert shadow == f"rh_{ours[:3]}{int(ours[3:]) + 1}"  # FFJ3 -> rh_FFJ4: index + 1
+        assert hm.shadow_name(ours) == shadow == hm.shadow_name(hm.model_name(ours))
+        assert hm.from_shadow_name(shadow) == ours
+        assert hm.from_shadow_name(shadow.replace("rh_", "lh_")) == ours
+    assert hm.shadow_joint_names("lh")[0] == "lh_WRJ2"
+
+
+def test_shadow_signs_follow_the_axes_of_both_models(scene: sc.Scene) -> None:
+    m = scene.model
+    for i, ours in enumerate(hm.JOINT_NAMES):
+        axis = m.jnt_axis[m.joint(hm.model_name(ours)).id]
+        theirs = np.array(MENAGERIE_AXES[hm.SHADOW_JOINT_NAMES[i]], dtype=float)
+        dot = float(axis @ theirs / np.linalg.norm(theirs))
+        assert abs(abs(dot) - 1.0) < 1e-2, ours  # parallel axes
+        assert np.sign(dot) == hm.SHADOW_SIGNS[i], ours
+
+
+def test_shadow_ranges_contain_ours_with_the_sign_applied(scene: sc.Scene) -> None:
+    m = scene.model
+    for i, ours in enumerate(hm.JOINT_NAMES):
+        lo, hi = sorted(hm.SHADOW_SIGNS[i] * m.jnt_range[m.joint(hm.model_name(ours)).id])
+        assert hm.SHADOW_RANGES[i, 0] - 1e-3 <= lo < hi <= hm.SHADOW_RANGES[i, 1] + 1e-3, ours
+    # the thumb's distal joint: ours closes negative, Shadow's positive
+    th = hm.joint_index("THJ0")
+    assert hm.to_shadow(hm.JOINT_RANGES[:, 0])[th] == pytest.approx(1.571)
+
+
+def test_to_and_from_shadow_round_trip_and_reorder() -> None:
+    rng = np.random.default_rng(1)
+    q = rng.uniform(hm.JOINT_RANGES[:, 0], hm.JOINT_RANGES[:, 1], size=(5, 24))
+    np.testing.assert_array_equal(hm.from_shadow(hm.to_shadow(q)), q)
+    perm = rng.permutation(24)
+    names = [hm.SHADOW_JOINT_NAMES[j] for j in perm] + ["rh_FFJ0"]
+    values = np.append(hm.to_shadow(q[0])[perm], 99.0)
+    np.testing.assert_array_equal(hm.from_shadow(values[hm.shadow_order(names)]), q[0])
+
+
+def test_shadow_order_names_the_missing_and_repeated_joints() -> None:
+    with pytest.raises(ValueError, match="missing Shadow joints: rh_THJ1"):
+        hm.shadow_order(list(hm.SHADOW_JOINT_NAMES[:-1]))
+    with pytest.raises(ValueError, match="named twice"):
+        hm.shadow_order([*hm.SHADOW_JOINT_NAMES, "rh_WRJ2"])
+    with pytest.raises(ValueError, match="valid joints: rh_WRJ2"):
+        hm.from_shadow_name("rh_FFJ9")

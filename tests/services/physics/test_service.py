@@ -82,6 +82,8 @@ def test_alive_and_info(realtime: Proc, session: zenoh.Session) -> None:
     assert bus.wait_alive(session, "physics", "rt", timeout_s=10)
     info = _info(session)
     assert info.joint_names == list(JOINT_NAMES)
+    assert info.shadow_joint_names[:3] == ["rh_WRJ2", "rh_WRJ1", "rh_FFJ4"]
+    assert len(info.shadow_joint_names) == len(info.shadow_joint_signs) == 24
     assert len(info.joint_ranges) == 24
     assert info.timestep == 0.002
     assert info.clock.clock == "realtime"
