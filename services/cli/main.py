@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "router": "services.cli.router",
     "up": "services.cli.up",
     "status": "services.cli.status",
+    "log": "services.cli.log",
     "record": "services.datasource.cli",
     "train": "services.trainer.cli",
     "turn": "services.controller.cli",

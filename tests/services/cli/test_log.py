@@ -1,0 +1,103 @@
+"""``manifolds log``: a real logger process on the test router, read back with ``mcap``."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from shared import hand_model as hm
+from shared import keys
+from shared.mcap_log import read_joint_state_sequences
+from shared.messages import HandState, encode_joints
+from shared.messages.demos import DemonstrationMessage
+from shared.synthetic import make_dataset
+from tests.utils import python_module
+
+N_STATES = 20
+
+
+def _wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
+    matched = threading.Event()
+    listener = pub.declare_matching_listener(lambda s: matched.set() if s.matching else None)
+    if not pub.matching_status.matching:
+        assert matched.wait(timeout_s), "the logger's subscriber never matched"
+    listener.undeclare()
+
+
+def _state(i: int, q: np.ndarray) -> HandState:
+    contact = {"touching": False, "force": 0.0}
+    return HandState(
+        t=0.004 * (i + 1),
+        q=list(q),
+        cap_angle=0.01 * i,
+        cap_velocity=2.5,
+        contacts={tip: contact for tip in hm.FINGERTIPS},
+    )
+
+
+def test_log_writes_states_targets_and_demonstrations_as_ros2_messages(
+    router: str, bus_session: zenoh.Session, tmp_path: Path
+) -> None:
+    out = tmp_path / "run.mcap"
+    rng = np.random.default_rng(0)
+    postures = rng.uniform(hm.JOINT_RANGES[:, 0], hm.JOINT_RANGES[:, 1], size=(N_STATES, 24))
+    target = rng.uniform(hm.JOINT_RANGES[:, 0], hm.JOINT_RANGES[:, 1])
+    demo = DemonstrationMessage.from_demonstration(
+        make_dataset((2.0,), sequences_per_radius=1, seed=1, n_range=(30, 31)).sequences[0]
+    )
+    with python_module(
+        "services.cli", "log", "--out", str(out), "--states", str(N_STATES), "--seconds", "30",
+        env=dict(os.environ),
+    ) as logger:  # fmt: skip
+        logger.wait_for_line("logging", timeout=20)
+        state_pub = bus_session.declare_publisher(keys.hand_state())
+        _wait_matching(state_pub)
+        bus_session.put(keys.demo("cap-turning", demo.sequence_id), demo.encode())
+        bus_session.put(keys.hand_target(), encode_joints(target))
+        bus_session.put(keys.hand_target(), b"not a joint vector")  # counted, skipped
+        logger.wait_for_line("dropped a payload on mm/hand/rh/target", timeout=10)
+        logger.wait_for_line("receiving mm/demos/cap-turning/0", timeout=10)
+        for i, q in enumerate(postures):
+            state_pub.put(_state(i, q).encode())
+        logger.wait_for_line("wrote", timeout=20)
+        deadline = time.monotonic() + 10
+        while logger.alive() and time.monotonic() < deadline:
+            logger.proc.wait(timeout=0.5)
+        assert logger.proc.returncode == 0, logger.output
+    assert "dropped (undecodable): 1" in logger.output, logger.output
+
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
+        assert schemas["/rh/joint_states"].name == "sensor_msgs/msg/JointState"
+        assert schemas["/rh/joint_states"].encoding == "ros2msg"
+        assert b"MSG: std_msgs/Header" in schemas["/rh/joint_states"].data
+        states = [
+            (msg, ros)
+            for _, ch, msg, ros in reader.iter_decoded_messages(topics=["/rh/joint_states"])
+        ]
+    assert len(states) == N_STATES
+    for i, (msg, ros) in enumerate(states):
+        assert list(ros.name) == list(hm.SHADOW_JOINT_NAMES)
+        np.testing.assert_allclose(hm.from_shadow(np.array(ros.position)), postures[i], atol=0)
+        ns = round(0.004 * (i + 1) * 1e9)
+        assert msg.log_time == ns  # simulation time
+        assert ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec == ns
+    # velocities from consecutive states, in Shadow's signs
+    expected = hm.to_shadow((postures[1] - postures[0]) / 0.004)
+    np.testing.assert_allclose(np.array(states[1][1].velocity), expected, rtol=1e-9)
+
+    seqs = {s.topic: s for s in read_joint_state_sequences(out)}
+    np.testing.assert_allclose(seqs["/rh/target/joint_states"].q[0], target, atol=0)
+    imported = seqs["/demos/cap_turning/seq_0000"]
+    np.testing.assert_allclose(imported.q, np.array(demo.postures), atol=0)
+    assert imported.metadata["radius_cm"] == "2.0"
+    np.testing.assert_allclose(imported.cap_angle, demo.cap_angle, atol=0)
