@@ -14,18 +14,19 @@ import logging
 import sys
 import time
 
-from services.datasource import glove
+from services.datasource import glove, mcap_import
 from services.datasource import recorder as rec
 from services.datasource.settings import DatasourceSettings
 from shared import bus
 from shared.dataset import Dataset, DatasetError
+from shared.mcap_log import write_dataset
 from shared.messages import RequestError
 from shared.messages.demos import RecordRequest
 from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, load
 from shared.tasks.cap_turning import DEFAULT_RADII_CM, DEMONSTRATOR_RADIUS_RANGE_CM
 
-HELP = "record cap-turning demonstrations (scripted or from a glove log) into a dataset file"
+HELP = "record cap-turning demonstrations (scripted, from a glove log or an MCAP file) into a dataset file"
 log = logging.getLogger("mm.datasource")
 
 
@@ -49,18 +50,56 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--calibration", help="glove calibration file (JSON), with --from-glove")
     parser.add_argument(
-        "--radius", type=float, default=2.5, help="cap radius [cm] for --from-glove (2.5)"
+        "--from-mcap",
+        nargs="+",
+        metavar="MCAP",
+        help="import sensor_msgs/JointState recordings (Shadow names) from MCAP file(s); "
+        "needs no physics",
     )
     parser.add_argument(
-        "--samples", type=int, default=40, help="postures per replayed glove sequence (40)"
+        "--topics", nargs="+", metavar="TOPIC", help="with --from-mcap: only these topics"
     )
-    parser.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    parser.add_argument(
+        "--radius",
+        type=float,
+        default=None,
+        help="cap radius [cm] for --from-glove (2.5) and for MCAP topics that do not say theirs",
+    )
+    parser.add_argument(
+        "--samples",
+        type=int,
+        default=40,
+        help="postures per replayed glove sequence / imported MCAP topic (40)",
+    )
+    parser.add_argument(
+        "--format",
+        choices=("npz", "mcap"),
+        default="npz",
+        help="npz: the dataset file (default); mcap: ROS 2 JointState messages, one topic per "
+        "demonstration (shared/mcap_log.py)",
+    )
+    parser.add_argument(
+        "--out", required=True, help="file to write (.npz or, --format mcap, .mcap)"
+    )
 
 
 _OPTION = {"radii_cm": "--radii", "sequences": "--sequences", "seed": "--seed"}
 
 
 def _validate(args: argparse.Namespace) -> str | None:
+    if args.from_glove and args.from_mcap:
+        return "--from-glove and --from-mcap exclude each other"
+    if args.topics and not args.from_mcap:
+        return "--topics is only used with --from-mcap"
+    if args.from_glove and args.radius is None:
+        args.radius = 2.5
+    if (
+        args.from_mcap
+        and args.radius is not None
+        and not (DEMONSTRATOR_RADIUS_RANGE_CM[0] <= args.radius <= DEMONSTRATOR_RADIUS_RANGE_CM[1])
+    ):
+        lo, hi = DEMONSTRATOR_RADIUS_RANGE_CM
+        return f"--radius must be within {lo}-{hi} cm"
     # The datasource's own request schema holds the limits (what the service would refuse).
     try:
         RecordRequest.build(
@@ -86,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
+    if args.from_mcap:
+        return _import_mcap(args)
     settings = load(DatasourceSettings)
     # Read the glove inputs before touching the bus: bad files fail fast.
     logs, calibration = [], None
@@ -129,8 +170,13 @@ def run(args: argparse.Namespace) -> int:
     except (bus.BusError, rec.RecordError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    return _write(dataset, rows, args, t0)
+
+
+def _write(dataset: Dataset, rows: list[dict], args: argparse.Namespace, t0: float) -> int:
     try:
-        path = dataset.save(args.out)
+        save = write_dataset if args.format == "mcap" else Dataset.save
+        path = save(dataset, args.out)
     except (OSError, DatasetError) as exc:
         print(f"error: cannot write {args.out}: {exc}", file=sys.stderr)
         return 1
@@ -138,6 +184,22 @@ def run(args: argparse.Namespace) -> int:
     print(rec.format_table(rows))
     print(f"\nwrote {path}: {len(dataset.sequences)} sequences in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _import_mcap(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    try:
+        dataset = mcap_import.import_mcap(args.from_mcap, args.radius, args.samples, args.topics)
+    except (mcap_import.McapImportError, DatasetError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for s in dataset.sequences:
+        print(
+            f"[{s.sequence_id + 1}/{len(dataset.sequences)}] r={s.radius_cm:.2f} cm: "
+            f"{len(s)} postures, {s.time_s[-1]:.2f} s",
+            flush=True,
+        )
+    return _write(dataset, dataset.summary(), args, t0)
 
 
 def _replay(

@@ -1,0 +1,115 @@
+"""MCAP recordings of sensor_msgs/JointState as demonstrations (``manifolds record --from-mcap``)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap_ros2.writer import Writer
+
+from services.datasource.mcap_import import McapImportError, import_mcap
+from shared import construction
+from shared import hand_model as hm
+from shared import ros2_msgs as rm
+from shared.dataset import Dataset
+from shared.mcap_log import write_dataset
+from shared.synthetic import make_dataset
+from tests.utils import REPO
+
+
+def _record(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", "record", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def _foreign_mcap(
+    path: Path, q: np.ndarray, t: np.ndarray, topic: str = "/joint_states", drop: str = ""
+) -> None:
+    """What a ROS 2 user records: Shadow names in their own order, extra names, Shadow signs."""
+    rng = np.random.default_rng(7)
+    order = rng.permutation(24)
+    names = [hm.SHADOW_JOINT_NAMES[j] for j in order] + ["rh_FFJ0"]
+    names = [n.replace(drop, "rh_XXJ9") if drop else n for n in names]
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(rm.JOINT_STATE, rm.msgdef(rm.JOINT_STATE))
+        w.register_msgdef(rm.STRING, rm.msgdef(rm.STRING))
+        for ti, qi in zip(t, q, strict=True):
+            position = [*hm.to_shadow(qi)[order], 0.0]
+            msg = {"header": {"stamp": rm.stamp(ti), "frame_id": ""}, "name": names,
+                   "position": position, "velocity": [], "effort": []}  # fmt: skip
+            w.write_message(topic, schema, msg, log_time=rm.time_ns(ti))
+        w.finish()
+
+
+def test_a_foreign_recording_imports_with_its_joint_values(tmp_path: Path) -> None:
+    seq = make_dataset((2.5,), sequences_per_radius=1, seed=2, n_range=(30, 31)).sequences[0]
+    path = tmp_path / "user.mcap"
+    _foreign_mcap(path, seq.postures, 100.0 + seq.time_s)
+    ds = import_mcap([path], radius_cm=2.5, samples=None)
+    (got,) = ds.sequences
+    np.testing.assert_allclose(got.postures, hm.clamp_to_ranges(seq.postures), atol=1e-12)
+    np.testing.assert_allclose(got.time_s, seq.time_s, atol=1e-9)
+    assert got.radius_cm == 2.5 and got.source == "mcap"
+    with pytest.raises(McapImportError, match="does not say the cap radius"):
+        import_mcap([path], radius_cm=None)
+
+
+def test_a_manifold_trains_from_an_mcap_recording(tmp_path: Path) -> None:
+    source = make_dataset((1.5, 2.5, 3.5), sequences_per_radius=2, seed=4, n_range=(30, 34))
+    mcap = write_dataset(source, tmp_path / "demos.mcap")
+    out = tmp_path / "demos.npz"
+    res = _record("--from-mcap", str(mcap), "--samples", "1000", "--out", str(out))
+    assert res.returncode == 0, res.stdout + res.stderr
+    ds = Dataset.load(out)
+    assert ds.radii == [1.5, 2.5, 3.5] and len(ds.sequences) == 6
+    for a, b in zip(ds.sequences, source.sequences, strict=True):
+        np.testing.assert_allclose(a.postures, b.postures, atol=1e-12)
+        np.testing.assert_allclose(a.cap_angle, b.cap_angle - b.cap_angle[0], atol=1e-12)
+    built = construction.build(ds, "structured", max_iter=30)
+    latent = built.manifold.ukr.transform(ds.sequences[2].postures[:1])
+    assert latent.shape == (1, 2)
+    # and back out as MCAP (manifolds record --format mcap)
+    again = tmp_path / "again.mcap"
+    res = _record("--from-mcap", str(mcap), "--format", "mcap", "--out", str(again))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert len(import_mcap([again]).sequences) == 6
+
+
+def test_truncated_foreign_and_incomplete_files_get_a_clear_error(tmp_path: Path) -> None:
+    good = write_dataset(make_dataset((2.0,), 1, seed=1, n_range=(30, 31)), tmp_path / "a.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    text = tmp_path / "notes.mcap"
+    text.write_text("not an mcap file\n")
+    strings = tmp_path / "strings.mcap"
+    with open(strings, "wb") as f:
+        w = Writer(f)
+        s = w.register_msgdef(rm.STRING, rm.msgdef(rm.STRING))
+        w.write_message("/chatter", s, {"data": "hello"}, log_time=1)
+        w.finish()
+    few = tmp_path / "few.mcap"
+    t = np.arange(5) * 0.1
+    q = np.zeros((5, 24))
+    _foreign_mcap(few, q, t, drop="rh_THJ1")  # a joint renamed to one nobody has
+    cases = {
+        cut: "truncated MCAP file",
+        text: "not an MCAP file",
+        strings: r"no topic of sensor_msgs/msg/JointState .*/chatter \(std_msgs/msg/String\)",
+        few: "missing Shadow joints: rh_THJ1",
+    }
+    for path, message in cases.items():
+        res = _record("--from-mcap", str(path), "--radius", "2.0", "--out", str(tmp_path / "x.npz"))
+        assert res.returncode == 2, (path, res.stdout, res.stderr)
+        assert str(path) in res.stderr
+        assert re.search(message, res.stderr), res.stderr
+    assert not (tmp_path / "x.npz").exists()
