@@ -1,5 +1,8 @@
 # The whole system on one host: the official Zenoh router, PostgreSQL and the
 # five services (one image, one command each). Configuration is by MM_* env vars.
+# Published ports are bound to 127.0.0.1 unless MM_BIND_ADDRESS says otherwise.
+# `docker compose --profile ros up` adds the ROS 2 bridge (services/ros2): a ROS 2 node on
+# rmw_zenoh_cpp connects to the same router (tcp/<host>:7447) and sees /rh/joint_states.
 name: manipulation-manifolds
 
 x-service: &service
@@ -18,9 +21,10 @@ x-service: &service
 services:
   router:
     image: eclipse/zenoh:1.10.2
+    init: true
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
     ports:
-      - "7447:7447"
+      - "${MM_BIND_ADDRESS:-127.0.0.1}:7447:7447"
     healthcheck:
       test: ["CMD-SHELL", "wget -q -O- http://127.0.0.1:8000/@/*/router >/dev/null || exit 1"]
       interval: 5s
@@ -51,7 +55,7 @@ services:
       MM_STORE_DATABASE_URL: postgresql+psycopg://manifolds:manifolds@postgres:5432/manifolds
       MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
     ports:
-      - "8070:8070"
+      - "${MM_BIND_ADDRESS:-127.0.0.1}:8070:8070"
     depends_on:
       <<: *service-deps
       postgres:
@@ -112,6 +116,21 @@ services:
     healthcheck:
       <<: *alive-check
       test: ["CMD", "manifolds", "status", "--require", "controller"]
+
+  ros2:
+    <<: *service
+    profiles: ["ros"]
+    command: ["python", "-m", "services.ros2"]
+    environment:
+      <<: *service-env
+      MM_ROS2_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    depends_on:
+      <<: *service-deps
+      physics:
+        condition: service_healthy
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "manifolds", "status", "--require", "ros2"]
 
 volumes:
   pgdata:

@@ -57,6 +57,26 @@ def test_compose_runs_every_service_with_healthchecks():
         assert "healthcheck" in services[name], name
     assert services["router"]["image"].startswith("eclipse/zenoh:")
     assert "postgresql" in services["store"]["environment"]["MM_STORE_DATABASE_URL"]
+    assert services["router"]["init"] is True
+    for name in ("router", "store"):  # loopback unless MM_BIND_ADDRESS says otherwise
+        assert {p["host_ip"] for p in services[name]["ports"]} == {"127.0.0.1"}, name
+
+
+def test_compose_ros_profile_adds_the_bridge():
+    def config(*profile: str) -> dict:
+        result = subprocess.run(
+            [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), *profile, "config",
+             "--format", "json"],
+            capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
+        )  # fmt: skip
+        import json
+
+        return json.loads(result.stdout)["services"]
+
+    assert "ros2" not in config()
+    ros2 = config("--profile", "ros")["ros2"]
+    assert ros2["command"] == ["python", "-m", "services.ros2"]
+    assert "healthcheck" in ros2 and "physics" in ros2["depends_on"]
 
 
 @pytest.mark.parametrize("dockerfile", sorted((REPO / "docker").glob("Dockerfile*")))

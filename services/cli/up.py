@@ -28,17 +28,21 @@ log = logging.getLogger("mm.up")
 # Start order: the store first (others talk to it), then physics (datasource and
 # controller need it).
 SERVICES = ("store", "physics", "datasource", "trainer", "controller")
+# Started only when named in --services (e.g. --services physics,ros2).
+OPTIONAL_SERVICES = ("ros2",)
 
 
-def installed_services() -> list[str]:
-    return [s for s in SERVICES if module_exists(f"services.{s}.__main__")]
+def installed_services(optional: bool = False) -> list[str]:
+    names = SERVICES + OPTIONAL_SERVICES if optional else SERVICES
+    return [s for s in names if module_exists(f"services.{s}.__main__")]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--services",
         default=None,
-        help=f"comma-separated subset of {','.join(SERVICES)} (default: all installed; '' for none)",
+        help=f"comma-separated subset of {','.join(SERVICES + OPTIONAL_SERVICES)} "
+        f"(default: all installed but {','.join(OPTIONAL_SERVICES)}; '' for none)",
     )
     parser.add_argument(
         "--probes", type=int, default=0, help="also start N probe participants (wiring checks)"
@@ -62,6 +66,7 @@ def _children(args: argparse.Namespace) -> list[Child]:
         wanted = installed
     else:
         wanted = [s.strip() for s in args.services.split(",") if s.strip()]
+        installed = installed_services(optional=True)
         unknown = [s for s in wanted if s not in installed]
         if unknown:
             raise SystemExit(
