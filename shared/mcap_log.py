@@ -12,6 +12,7 @@ logged at **simulation time** (log time = publish time = header stamp, in ns):
 | ``/<hand>/target/joint_states`` | sensor_msgs/msg/JointState (Shadow names) | ``mm/hand/<hand>/target``, at the newest state's time |
 | ``/demos/<task>/seq_<id>`` | sensor_msgs/msg/JointState (Shadow names) | ``mm/demos/<task>/<id>``, one per posture |
 | ``/mm/<key>`` | std_msgs/msg/String (the JSON) | any other key (events, progress) |
+| ``/controller/<hand>/{command,phase,stage}`` | JointState / JointState / String | a controller telemetry CSV (:meth:`McapLog.telemetry_csv`) |
 
 A demonstration also gets a metadata record ``mm.demonstration`` (``topic``,
 ``sequence_id``, ``radius_cm``, ``task``, ``seed``, ``source``) so that an import finds
@@ -25,6 +26,7 @@ or holds no such topic raises :class:`McapFormatError` naming the file and the r
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import struct
@@ -34,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from shared import hand_model as hm
 from shared import ros2_msgs as rm
 from shared.dataset import Dataset
 from shared.errors import InputError
@@ -131,6 +134,52 @@ class McapLog:
             },
         )
         return topic
+
+    def telemetry_csv(self, path: str | os.PathLike[str]) -> int:
+        """The controller's per-sample telemetry CSV (``TurnRequest.telemetry``), at its own
+        simulation times: the command as ``/controller/<hand>/command`` (JointState, Shadow
+        names), phase and radius as ``/controller/<hand>/phase`` (JointState with joints
+        ``phase`` [0..1] and ``radius_cm``), the stage as ``/controller/<hand>/stage``
+        (std_msgs/String, when it changes). Returns the number of rows."""
+        path = Path(path)
+        try:
+            with path.open(newline="") as f:
+                rows = list(csv.DictReader(f))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise McapFormatError(
+                f"{path}: cannot read the telemetry ({exc})", "telemetry"
+            ) from None
+        cmd_cols = [f"cmd_{n}" for n in hm.JOINT_NAMES]
+        if not rows or any(
+            c not in rows[0] for c in ("stage", "t", "phase", "radius_cm", *cmd_cols)
+        ):
+            raise McapFormatError(
+                f"{path}: not a controller telemetry CSV (needs stage, t, phase, radius_cm, cmd_<joint>)",
+                "telemetry",
+            )
+        base = f"/controller/{self.hand}"
+        stage = None
+        for i, row in enumerate(rows):
+            try:
+                t = float(row["t"])
+                cmd = np.array([float(row[c]) for c in cmd_cols])
+                phase, radius = float(row["phase"]), float(row["radius_cm"])
+                self._write(f"{base}/command", rm.JOINT_STATE, rm.joint_state(t, cmd), t)
+            except (TypeError, ValueError) as exc:
+                raise McapFormatError(f"{path}: row {i + 2}: {exc}", "telemetry") from None
+            scalars = {
+                "header": {"stamp": rm.stamp(t), "frame_id": ""},
+                "name": ["phase", "radius_cm"],
+                "position": [phase, radius],
+                "velocity": [],
+                "effort": [],
+            }
+            self._write(f"{base}/phase", rm.JOINT_STATE, scalars, t)
+            if row["stage"] != stage:
+                stage = row["stage"]
+                self._write(f"{base}/stage", rm.STRING, {"data": stage}, t)
+            self.sim_time = max(self.sim_time, t)
+        return len(rows)
 
     def text(self, key: str, payload: bytes) -> None:
         """A control message (JSON) as std_msgs/String on ``/mm/<key without mm/>``."""

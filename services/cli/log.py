@@ -4,6 +4,7 @@
     manifolds log --out run.mcap --seconds 10         # 10 s of wall time
     manifolds log --out run.mcap --states 2500        # the next 2500 hand states
     manifolds log --out run.mcap --keys mm/hand/rh/state
+    manifolds log --out turn.mcap --from-telemetry data/telemetry/turn-*.csv   # no bus
 
 Hand states, joint targets, demonstrations and the physics events / trainer progress
 become the ROS 2 messages of ``shared.mcap_log`` (topics and types in its docstring,
@@ -24,7 +25,7 @@ import zenoh
 
 from shared import bus, keys
 from shared.errors import InputError
-from shared.mcap_log import McapLog
+from shared.mcap_log import McapFormatError, McapLog
 from shared.messages import HandState, MessageError, decode_joints_any
 from shared.messages.demos import DemonstrationMessage
 from shared.settings import BusSettings, load
@@ -55,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, help="stop after this many wall seconds")
     parser.add_argument("--states", type=int, help="stop after this many hand states")
     parser.add_argument("--hand", default=keys.DEFAULT_HAND, help="hand id (rh)")
+    parser.add_argument(
+        "--from-telemetry",
+        nargs="+",
+        metavar="CSV",
+        help="convert controller telemetry CSV(s) (manifolds turn ... telemetry) instead of "
+        "recording the bus",
+    )
 
 
 class BusLogger:
@@ -88,6 +96,20 @@ class BusLogger:
             log.warning("dropped a payload on %s: %s", key, exc)
 
 
+def _convert_telemetry(paths: list[str], out: Path, hand: str) -> int:
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        with McapLog(tmp, hand) as mcap:
+            rows = sum(mcap.telemetry_csv(p) for p in paths)
+    except McapFormatError as exc:
+        tmp.unlink(missing_ok=True)
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    tmp.replace(out)
+    print(f"wrote {out}: {rows} telemetry rows, {sum(mcap.counts.values())} messages", flush=True)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.seconds is not None and not args.seconds > 0:
         print("error: --seconds must be > 0", file=sys.stderr)
@@ -104,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         print(f"error: --out: no directory {out.parent}", file=sys.stderr)
         return 2
+    if args.from_telemetry:
+        return _convert_telemetry(args.from_telemetry, out, args.hand)
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
 
     def on_sample(sample: zenoh.Sample) -> None:  # no Zenoh calls, no blocking

@@ -101,3 +101,38 @@ def test_log_writes_states_targets_and_demonstrations_as_ros2_messages(
     np.testing.assert_allclose(imported.q, np.array(demo.postures), atol=0)
     assert imported.metadata["radius_cm"] == "2.0"
     np.testing.assert_allclose(imported.cap_angle, demo.cap_angle, atol=0)
+
+
+def test_log_converts_controller_telemetry(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from services.controller.runner import _Telemetry
+    from tests.utils import REPO
+
+    tel = _Telemetry()
+    rng = np.random.default_rng(3)
+    cmds = rng.uniform(hm.JOINT_RANGES[:, 0], hm.JOINT_RANGES[:, 1], size=(6, 24))
+    for i, cmd in enumerate(cmds):
+        stage = "grasp" if i < 3 else "turn"
+        tel.add(stage, _state(i, cmds[i]), 0.1 * i, 2.5, cmd)
+    csv_path = tmp_path / "turn.csv"
+    tel.write(csv_path)
+    out = tmp_path / "turn.mcap"
+    cmd = [sys.executable, "-m", "services.cli", "log", "--out", str(out), "--from-telemetry"]
+    res = subprocess.run(
+        [*cmd, str(csv_path)], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    seqs = {s.topic: s for s in read_joint_state_sequences(out)}
+    np.testing.assert_allclose(seqs["/controller/rh/command"].q, cmds, atol=1e-12)
+    np.testing.assert_allclose(seqs["/controller/rh/command"].t, 0.004 * np.arange(1, 7))
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        stages = [r.data for *_, r in reader.iter_decoded_messages(topics=["/controller/rh/stage"])]
+    assert stages == ["grasp", "turn"]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    res = subprocess.run([*cmd, str(bad)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "not a controller telemetry CSV" in res.stderr
+    assert not out.with_name("turn.mcap.tmp").exists()
