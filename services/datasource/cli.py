@@ -62,8 +62,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--radius",
         type=float,
+        nargs="+",
         default=None,
-        help="cap radius [cm] for --from-glove (2.5) and for MCAP topics that do not say theirs",
+        metavar="CM",
+        help="cap radius [cm] for --from-glove (2.5); for --from-mcap files that do not say "
+        "theirs: one for all files or one per file",
     )
     parser.add_argument(
         "--samples",
@@ -91,15 +94,21 @@ def _validate(args: argparse.Namespace) -> str | None:
         return "--from-glove and --from-mcap exclude each other"
     if args.topics and not args.from_mcap:
         return "--topics is only used with --from-mcap"
-    if args.from_glove and args.radius is None:
-        args.radius = 2.5
-    if (
-        args.from_mcap
-        and args.radius is not None
-        and not (DEMONSTRATOR_RADIUS_RANGE_CM[0] <= args.radius <= DEMONSTRATOR_RADIUS_RANGE_CM[1])
-    ):
+    if args.from_mcap:
+        radii = args.radius or []
+        if len(radii) not in (0, 1, len(args.from_mcap)):
+            return f"--radius: give one radius or one per file ({len(args.from_mcap)})"
         lo, hi = DEMONSTRATOR_RADIUS_RANGE_CM
-        return f"--radius must be within {lo}-{hi} cm"
+        if any(not lo <= r <= hi for r in radii):
+            return f"--radius must be within {lo}-{hi} cm"
+        if not 2 <= args.samples <= 10_000:
+            return "--samples must be within 2-10000"
+        return None
+    if args.radius is not None and not args.from_glove:
+        return "--radius is only used with --from-glove or --from-mcap (scripted: --radii)"
+    if args.radius is not None and len(args.radius) != 1:
+        return "--radius: one radius with --from-glove"
+    args.radius = 2.5 if args.radius is None else args.radius[0]
     # The datasource's own request schema holds the limits (what the service would refuse).
     try:
         RecordRequest.build(
@@ -189,7 +198,9 @@ def _write(dataset: Dataset, rows: list[dict], args: argparse.Namespace, t0: flo
 def _import_mcap(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
-        dataset = mcap_import.import_mcap(args.from_mcap, args.radius, args.samples, args.topics)
+        radii = args.radius or [None]
+        per_file = radii * len(args.from_mcap) if len(radii) == 1 else radii
+        dataset = mcap_import.import_mcap(args.from_mcap, per_file, args.samples, args.topics)
     except (mcap_import.McapImportError, DatasetError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

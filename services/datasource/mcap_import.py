@@ -89,20 +89,30 @@ def to_demonstration(
 
 def import_mcap(
     paths: Sequence[str | os.PathLike[str]],
-    radius_cm: float | None = None,
+    radius_cm: float | Sequence[float | None] | None = None,
     samples: int | None = 40,
     topics: Sequence[str] | None = None,
     task: str = "cap-turning",
 ) -> Dataset:
-    """Every selected JointState topic of the files as one demonstration (ids 0.. in order)."""
+    """Every selected JointState topic of the files as one demonstration (ids 0.. in order).
+
+    ``radius_cm``: for topics without ``mm.demonstration`` metadata, one radius for all
+    files or one per file.
+    """
+    if radius_cm is None or isinstance(radius_cm, int | float):
+        radii = [radius_cm] * len(paths)
+    else:
+        radii = list(radius_cm)
+        if len(radii) != len(paths):
+            raise McapImportError(f"{len(paths)} files but {len(radii)} radii", "radius")
     demos: list[Demonstration] = []
-    for path in paths:
+    for path, radius in zip(paths, radii, strict=True):
         try:
             seqs = select(read_joint_state_sequences(path), topics)
         except McapFormatError as exc:
             raise McapImportError(str(exc), "path") from None
         for seq in seqs:
-            demos.append(to_demonstration(seq, len(demos), radius_cm, samples, f"{path}: "))
+            demos.append(to_demonstration(seq, len(demos), radius, samples, f"{path}: "))
     return Dataset(
         demos, task=task, seed=None, demonstrator_version=DEMONSTRATOR_VERSION, created=""
     )

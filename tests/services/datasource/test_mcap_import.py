@@ -113,3 +113,21 @@ def test_truncated_foreign_and_incomplete_files_get_a_clear_error(tmp_path: Path
         assert str(path) in res.stderr
         assert re.search(message, res.stderr), res.stderr
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_foreign_files_at_several_radii_train_a_manifold(tmp_path: Path) -> None:
+    source = make_dataset((1.5, 2.5, 3.5), sequences_per_radius=2, seed=6, n_range=(30, 33))
+    paths, radii = [], []
+    for seq in source.sequences:  # one bag per demonstration, as a user would record them
+        path = tmp_path / f"bag-{seq.sequence_id}.mcap"
+        _foreign_mcap(path, seq.postures, 5.0 + seq.time_s)
+        paths.append(str(path))
+        radii.append(str(seq.radius_cm))
+    out = tmp_path / "mine.npz"
+    res = _record("--from-mcap", *paths, "--radius", *radii, "--out", str(out))
+    assert res.returncode == 0, res.stdout + res.stderr
+    ds = Dataset.load(out)
+    assert ds.radii == [1.5, 2.5, 3.5]
+    construction.build(ds, "structured", max_iter=20)
+    res = _record("--from-mcap", *paths, "--radius", "2.0", "3.0", "--out", str(out))
+    assert res.returncode == 2 and "one radius or one per file (6)" in res.stderr
