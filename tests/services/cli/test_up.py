@@ -127,6 +127,17 @@ def test_launcher_rejects_unknown_service(router):
     assert "unknown or not installed service(s) nonsense" in up.output
 
 
+def test_up_starts_the_optional_ros2_bridge_only_when_named(router):
+    from services.cli.up import installed_services
+
+    assert "ros2" not in installed_services()
+    assert "ros2" in installed_services(optional=True)
+    up = python_module("services.cli", "up", "--services", "ros2", "--no-router", "--exit-when-up")
+    with up:
+        up.proc.wait(timeout=60)
+    assert up.proc.returncode == 0, up.output
+
+
 @pytest.mark.parametrize(
     ("variable", "value", "expected"),
     [
