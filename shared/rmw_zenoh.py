@@ -82,6 +82,11 @@ def joint_state_message(d: dict[str, Any]) -> Any:
     )
 
 
+def clock_message(t: float) -> Any:
+    """``rosgraph_msgs/msg/Clock`` at simulation time ``t`` [s] (for ``use_sim_time``)."""
+    return _types()[rm.CLOCK](clock=_time(rm.stamp(t)))
+
+
 def serialize(message: Any, type_name: str) -> bytes:
     """CDR (little endian, with the encapsulation header) of a rosbags message."""
     return bytes(rm.typestore().serialize_cdr(message, type_name))

@@ -30,6 +30,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+CLOCK = "rosgraph_msgs/msg/Clock"
 CAP_JOINT = "cap"
 
 

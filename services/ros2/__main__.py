@@ -6,7 +6,8 @@ No ROS install and no DDS: it speaks rmw_zenoh's wire format directly (ros2/rmw_
 connected to the same router it is node ``/mm_bridge`` that
 
 * publishes ``/rh/joint_states`` and ``/rh/cap/joint_states`` (``sensor_msgs/msg/JointState``,
-  Shadow names, stamps = simulation time) from ``mm/hand/rh/state``;
+  Shadow names, stamps = simulation time) from ``mm/hand/rh/state``, and ``/clock``
+  (``rosgraph_msgs/msg/Clock``, the simulation time, for nodes with ``use_sim_time``);
 * subscribes ``/rh/joint_command`` (``std_msgs/msg/Float64MultiArray``, 24 values) and
   ``/rh_trajectory_controller/command`` (``trajectory_msgs/msg/JointTrajectory``, one
   point) and forwards each valid command to ``mm/hand/rh/target``; a bad one is logged,
@@ -49,9 +50,11 @@ class Ros2Publisher:
         )
         self.token = session.liveliness().declare_token(token_key)
 
-    def put(self, payload: bytes, timestamp_ns: int | None = None) -> None:
+    def put(self, payload: bytes) -> None:
+        # The attachment's source timestamp is wall-clock ns since the epoch, as the
+        # specification says; simulation time is in the messages' stamps (and /clock).
         self.sequence += 1
-        self.pub.put(payload, attachment=rz.attachment(self.sequence, self.gid, timestamp_ns))
+        self.pub.put(payload, attachment=rz.attachment(self.sequence, self.gid))
 
 
 def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
@@ -76,6 +79,8 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
             name: Ros2Publisher(session, *endpoint(eid, "MP", topics[name], rm.JOINT_STATE))
             for eid, name in ((1, "joint_states"), (2, "cap"))
         }
+        if settings.clock:
+            publishers["clock"] = Ros2Publisher(session, *endpoint(5, "MP", "/clock", rm.CLOCK))
         target = bus.hot_publisher(session, keys.hand_target(settings.hand))
         every = settings.publish_every
         count = {"states": 0, "commands": 0}
@@ -91,9 +96,10 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
                 hand, cap = bridge.state_payloads(state)
             if count["states"] % every:
                 return
-            ns_t = rm.time_ns(state.t)
-            publishers["joint_states"].put(hand, ns_t)
-            publishers["cap"].put(cap, ns_t)
+            if "clock" in publishers:
+                publishers["clock"].put(bridge.clock_payload(state))
+            publishers["joint_states"].put(hand)
+            publishers["cap"].put(cap)
 
         def on_command(type_name: str):
             def handle(sample: zenoh.Sample) -> None:

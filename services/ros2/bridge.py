@@ -2,7 +2,8 @@
 
 Out: a ``HandState`` (JSON from ``mm/hand/<hand>/state``) becomes two CDR payloads,
 ``sensor_msgs/msg/JointState`` of the hand (Shadow names and signs, positions, velocities
-from consecutive states, header stamp = simulation time) and of the cap (joint ``cap``).
+from consecutive states, header stamp = simulation time) and of the cap (joint ``cap``),
+and, for nodes that run with ``use_sim_time``, ``rosgraph_msgs/msg/Clock``.
 
 In: ``std_msgs/msg/Float64MultiArray`` (24 values in Shadow's joint order and signs, the
 ``SHADOW_JOINT_NAMES`` order of docs/messages.md) or ``trajectory_msgs/msg/JointTrajectory``
@@ -33,6 +34,10 @@ class CommandError(InputError):
 class Bridge:
     velocity: rm.VelocityEstimator = field(default_factory=rm.VelocityEstimator)
     latest_q: np.ndarray | None = None
+
+    def clock_payload(self, state: HandState) -> bytes:
+        """CDR of ``/clock`` (rosgraph_msgs/msg/Clock) at the state's simulation time."""
+        return rz.serialize(rz.clock_message(state.t), rm.CLOCK)
 
     def state_payloads(self, state: HandState) -> tuple[bytes, bytes]:
         """CDR of the hand's and the cap's JointState for one hand state."""

@@ -36,6 +36,9 @@ class Ros2Settings(MMSettings):
         default=None,
         description="JointTrajectory, one point (default /<hand>_trajectory_controller/command)",
     )
+    clock: bool = Field(
+        default=True, description="publish /clock (simulation time) for nodes with use_sim_time"
+    )
     publish_every: int = Field(
         default=1, ge=1, le=1000, description="publish every n-th hand state (1: all, 250 Hz)"
     )

@@ -106,9 +106,12 @@ def test_an_independent_ros2_client_receives_joint_states(
             matched.set()
 
     data_key = keys.ros2_topic(DOMAIN, "/rh/joint_states", rm.JOINT_STATE, JOINT_STATE_HASH)
+    clock_key = keys.ros2_topic(DOMAIN, "/clock", rm.CLOCK, rm.type_hash(rm.CLOCK))
+    clocks: list = []
     subs = [
         bus_session.declare_subscriber(keys.hand_state(), on_state),
         bus_session.declare_subscriber(data_key, lambda s: raw.append(s.attachment.to_bytes())),
+        bus_session.declare_subscriber(clock_key, lambda s: clocks.append(s.payload.to_bytes())),
     ]
     sdk["subscriber"]("/rh/joint_states", rm.JOINT_STATE, on_joint_state)
     _wait(matched, "a JointState whose stamp is a physics state's time")
@@ -120,6 +123,8 @@ def test_an_independent_ros2_client_receives_joint_states(
     assert list(msg.name) == list(hm.SHADOW_JOINT_NAMES)
     np.testing.assert_array_equal(np.array(msg.position), hm.to_shadow(np.array(state.q)))
     assert len(msg.velocity) in (0, 24)
+    clock = rz.deserialize(clocks[-1], rm.CLOCK).clock
+    assert clock.sec * 1_000_000_000 + clock.nanosec in states  # /clock = simulation time
 
     # the wire: a 33-byte attachment per sample, consecutive sequence numbers, one GID
     # that is the XXH3-128 of the publisher's own liveliness token
@@ -132,7 +137,10 @@ def test_an_independent_ros2_client_receives_joint_states(
     ]
     ours = [t for t in tokens if "/mm_bridge" in t]
     kinds = sorted(t.split("/")[5] for t in ours)
-    assert kinds == ["MP", "MP", "MS", "MS", "NN"], ours
+    assert kinds == ["MP", "MP", "MP", "MS", "MS", "NN"], ours
+    assert any("/MP/" in t and "/%clock/rosgraph_msgs::msg::dds_::Clock_/" in t for t in ours)
+    # the source timestamp is wall-clock time (ns since the epoch), as the spec says
+    assert all(abs(p[1] - time.time_ns()) < 120e9 for p in parsed)
     mp = next(t for t in ours if "/MP/" in t and "%rh%joint_states/" in t)
     assert mp.endswith(f"/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}/::,10:,:,:,,")
     assert {p[2] for p in parsed} == {rz.entity_gid(mp)}
