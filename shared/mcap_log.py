@@ -255,9 +255,18 @@ def read_joint_state_sequences(path: str | os.PathLike[str]) -> list[JointStateS
                 for ch in summary.channels.values()
                 if ch.schema_id in summary.schemas
             }
-            for schema, channel, message, ros in reader.iter_decoded_messages():
-                if schema is None or schema.name not in (rm.JOINT_STATE, "sensor_msgs/JointState"):
-                    continue
+            # Decode only the CDR JointState channels: others (images, JSON, protobuf) may
+            # have no decoder here and are not ours to read.
+            wanted = [
+                ch.topic
+                for ch in summary.channels.values()
+                if ch.message_encoding == "cdr"
+                and ch.schema_id in summary.schemas
+                and summary.schemas[ch.schema_id].name in (rm.JOINT_STATE, "sensor_msgs/JointState")
+                and summary.schemas[ch.schema_id].encoding == "ros2msg"
+            ]
+            messages = reader.iter_decoded_messages(topics=wanted) if wanted else ()
+            for _schema, channel, message, ros in messages:
                 topic = channel.topic
                 t = rm.stamp_seconds(ros.header.stamp) or message.log_time * 1e-9
                 names = list(ros.name)

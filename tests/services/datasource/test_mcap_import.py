@@ -131,3 +131,27 @@ def test_foreign_files_at_several_radii_train_a_manifold(tmp_path: Path) -> None
     construction.build(ds, "structured", max_iter=20)
     res = _record("--from-mcap", *paths, "--radius", "2.0", "3.0", "--out", str(out))
     assert res.returncode == 2 and "one radius or one per file (6)" in res.stderr
+
+
+def test_other_channels_of_a_bag_are_left_alone(tmp_path: Path) -> None:
+    """A bag with a JSON channel (no ROS 2 decoder) next to the joint states still imports."""
+    from mcap.writer import Writer as RawWriter
+
+    seq = make_dataset((2.0,), sequences_per_radius=1, seed=9, n_range=(30, 31)).sequences[0]
+    path = tmp_path / "mixed.mcap"
+    with open(path, "wb") as f:
+        w = RawWriter(f)
+        w.start(profile="ros2")
+        js = w.register_schema(rm.JOINT_STATE, "ros2msg", rm.msgdef(rm.JOINT_STATE).encode())
+        js_ch = w.register_channel("/joint_states", "cdr", js)
+        other = w.register_schema("Note", "jsonschema", b"{}")
+        other_ch = w.register_channel("/notes", "json", other)
+        from shared import rmw_zenoh as rz
+
+        for i, (t, q) in enumerate(zip(seq.time_s, seq.postures, strict=True)):
+            cdr = rz.serialize(rz.joint_state_message(rm.joint_state(t, q)), rm.JOINT_STATE)
+            w.add_message(js_ch, log_time=rm.time_ns(t), data=cdr, publish_time=rm.time_ns(t))
+            w.add_message(other_ch, log_time=rm.time_ns(t), data=b'{"i": %d}' % i, publish_time=0)
+        w.finish()
+    (got,) = import_mcap([path], radius_cm=2.0, samples=None).sequences
+    np.testing.assert_allclose(got.postures, hm.clamp_to_ranges(seq.postures), atol=1e-12)
