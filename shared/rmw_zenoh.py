@@ -9,7 +9,9 @@ ros2/rmw_zenoh ``docs/design.md`` is the specification:
   16-byte GID``, 33 bytes: what zenoh's own serializer writes for ``(int64, int64,
   std::array<uint8_t, 16>)`` (the array as a sequence, its length as one LEB128 byte);
 * GID of an entity: XXH3-128 of its liveliness key expression, low 64 bits then high 64
-  bits, each little endian (``liveliness_utils.cpp``, ``Entity::Entity``).
+  bits, each little endian (``liveliness_utils.cpp``, ``Entity::Entity``; rmw_zenoh's
+  ``simplified_xxhash3.cpp`` is xxHash's portable XXH3-128 with the default secret and no
+  seed, which the ``xxhash`` package computes).
 """
 
 from __future__ import annotations
