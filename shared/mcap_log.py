@@ -40,8 +40,7 @@ from shared import hand_model as hm
 from shared import ros2_msgs as rm
 from shared.dataset import Dataset
 from shared.errors import InputError
-from shared.messages import HandState
-from shared.messages.demos import DemonstrationMessage
+from shared.messages import DemonstrationMessage, HandState
 
 DEMO_METADATA = "mm.demonstration"
 

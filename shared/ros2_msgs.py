@@ -79,11 +79,23 @@ def joint_state(
     q: np.ndarray,
     velocity: np.ndarray | None = None,
     frame_id: str = "",
-    names: tuple[str, ...] = hm.SHADOW_JOINT_NAMES,
+    names: tuple[str, ...] | list[str] | None = None,
 ) -> dict[str, Any]:
-    """A JointState dict of a (24,) posture in our convention (converted to Shadow's)."""
-    position = hm.to_shadow(hm.validate_posture(q))
-    vel = [] if velocity is None else [float(v) for v in hm.to_shadow(velocity)]
+    """A JointState dict of a posture [rad].
+
+    Without ``names``: a (24,) posture of the Shadow hand in our convention, written with
+    Shadow's names and signs. With ``names`` (another task's joints, e.g. the door task's
+    arm + hand): the values as they are, under those names.
+    """
+    if names is None:
+        names = hm.SHADOW_JOINT_NAMES
+        position = hm.to_shadow(hm.validate_posture(q))
+        vel = [] if velocity is None else [float(v) for v in hm.to_shadow(velocity)]
+    else:
+        position = np.asarray(q, dtype=np.float64)
+        if position.shape != (len(names),) or not np.all(np.isfinite(position)):
+            raise ValueError(f"{len(names)} joint names but a posture of shape {position.shape}")
+        vel = [] if velocity is None else [float(v) for v in velocity]
     return {
         "header": {"stamp": stamp(t), "frame_id": frame_id},
         "name": list(names),

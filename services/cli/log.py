@@ -26,8 +26,7 @@ import zenoh
 from shared import bus, keys
 from shared.errors import InputError
 from shared.mcap_log import McapFormatError, McapLog
-from shared.messages import HandState, MessageError, decode_joints_any
-from shared.messages.demos import DemonstrationMessage
+from shared.messages import DemonstrationMessage, HandState, MessageError, decode_joints_any
 from shared.settings import BusSettings, load
 
 HELP = "record hand state, targets, demonstrations and events into an MCAP file (ROS 2 messages)"

@@ -15,8 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 from shared import hand_model as hm
 from shared import keys
 from shared.mcap_log import read_joint_state_sequences
-from shared.messages import HandState, encode_joints
-from shared.messages.demos import DemonstrationMessage
+from shared.messages import DemonstrationMessage, HandState, encode_joints
 from shared.synthetic import make_dataset
 from tests.utils import python_module
 
