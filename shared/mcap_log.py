@@ -7,8 +7,9 @@ logged at **simulation time** (log time = publish time = header stamp, in ns):
 
 | topic | type | from |
 | --- | --- | --- |
-| ``/<hand>/joint_states`` | sensor_msgs/msg/JointState (Shadow names) | ``mm/hand/<hand>/state`` |
-| ``/<hand>/cap/joint_states`` | sensor_msgs/msg/JointState (joint ``cap``) | the same states |
+| ``/<hand>/joint_states`` | sensor_msgs/msg/JointState (Shadow names; another task's joints by its own names) | ``mm/hand/<hand>/state`` |
+| ``/<hand>/cap/joint_states`` | sensor_msgs/msg/JointState (joint ``cap``) | the same states (cap turning) |
+| ``/<hand>/door/joint_states`` | sensor_msgs/msg/JointState (``hinge``, ``latch``) | the same states (door opening) |
 | ``/<hand>/target/joint_states`` | sensor_msgs/msg/JointState (Shadow names) | ``mm/hand/<hand>/target``, at the newest state's time |
 | ``/demos/<task>/seq_<id>`` | sensor_msgs/msg/JointState (Shadow names) | ``mm/demos/<task>/<id>``, one per posture |
 | ``/mm/<key>`` | std_msgs/msg/String (the JSON) | any other key (events, progress) |
@@ -56,11 +57,20 @@ def demo_topic(task: str, sequence_id: int) -> str:
 class McapLog:
     """An MCAP file being written (a context manager; :meth:`close` finishes it)."""
 
-    def __init__(self, path: str | os.PathLike[str], hand: str = "rh") -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        hand: str = "rh",
+        joint_names: tuple[str, ...] | list[str] | None = None,
+    ) -> None:
+        """``joint_names``: the task's joints (physics ``info``); the Shadow hand's 24 (or
+        None) are written with Shadow's names and signs, any other set as it is."""
         from mcap_ros2.writer import Writer
 
         self.path = Path(path)
         self.hand = hand
+        same = joint_names is None or tuple(joint_names) == hm.JOINT_NAMES
+        self.names: list[str] | None = None if same else list(joint_names)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file)
         self._schemas: dict[str, Any] = {}
@@ -96,19 +106,31 @@ class McapLog:
         self._write(
             f"/{self.hand}/joint_states",
             rm.JOINT_STATE,
-            rm.joint_state(state.t, np.asarray(state.q), velocity),
+            rm.joint_state(state.t, np.asarray(state.q), velocity, names=self.names),
             state.t,
         )
-        self._write(
-            f"/{self.hand}/cap/joint_states",
-            rm.JOINT_STATE,
-            rm.cap_state(state.t, state.cap_angle, state.cap_velocity),
-            state.t,
-        )
+        if state.cap_angle is not None:
+            velocity_cap = state.cap_velocity if state.cap_velocity is not None else 0.0
+            self._write(
+                f"/{self.hand}/cap/joint_states",
+                rm.JOINT_STATE,
+                rm.cap_state(state.t, state.cap_angle, velocity_cap),
+                state.t,
+            )
+        if state.door is not None:
+            door = {
+                "header": {"stamp": rm.stamp(state.t), "frame_id": ""},
+                "name": ["hinge", "latch"],
+                "position": [state.door.hinge, state.door.latch],
+                "velocity": [],
+                "effort": [],
+            }
+            self._write(f"/{self.hand}/door/joint_states", rm.JOINT_STATE, door, state.t)
 
     def target(self, q: np.ndarray) -> None:
         t = self.sim_time
-        self._write(f"/{self.hand}/target/joint_states", rm.JOINT_STATE, rm.joint_state(t, q), t)
+        msg = rm.joint_state(t, q, names=self.names)
+        self._write(f"/{self.hand}/target/joint_states", rm.JOINT_STATE, msg, t)
 
     def demonstration(self, msg: DemonstrationMessage, task: str, t0: float | None = None) -> str:
         """One JointState per posture at ``t0 + time_s`` (``t0``: the newest sim time)."""

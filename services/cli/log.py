@@ -24,9 +24,16 @@ from pathlib import Path
 import zenoh
 
 from shared import bus, keys
+from shared import hand_model as hm
 from shared.errors import InputError
 from shared.mcap_log import McapFormatError, McapLog
-from shared.messages import DemonstrationMessage, HandState, MessageError, decode_joints_any
+from shared.messages import (
+    DemonstrationMessage,
+    HandState,
+    MessageError,
+    PhysicsInfo,
+    decode_joints_any,
+)
 from shared.settings import BusSettings, load
 
 HELP = "record hand state, targets, demonstrations and events into an MCAP file (ROS 2 messages)"
@@ -84,7 +91,8 @@ class BusLogger:
                 self.mcap.hand_state(HandState.decode(payload))
                 self.states += 1
             elif key == self.target_key:
-                self.mcap.target(decode_joints_any(payload))
+                n = len(self.mcap.names) if self.mcap.names else hm.N_JOINTS
+                self.mcap.target(decode_joints_any(payload, n))
             elif key.startswith(f"{keys.ROOT}/demos/") and not key.endswith("/done"):
                 task = key.split("/")[2]
                 self.mcap.demonstration(DemonstrationMessage.decode(payload), task)
@@ -93,6 +101,17 @@ class BusLogger:
         except (MessageError, InputError, ValueError, UnicodeDecodeError) as exc:
             self.dropped += 1
             log.warning("dropped a payload on %s: %s", key, exc)
+
+
+def _task_joints(session: zenoh.Session, hand: str) -> list[str] | None:
+    """The joints physics simulates (its ``info``), or None (the Shadow hand's 24) when no
+    physics answers: states of another dimension are then counted and skipped."""
+    try:
+        info = PhysicsInfo.decode(bus.query(session, keys.physics_info(hand), timeout_s=2.0))
+    except (bus.BusError, MessageError) as exc:
+        log.info("no physics info (%s): assuming the Shadow hand's 24 joints", exc)
+        return None
+    return list(info.joint_names)
 
 
 def _convert_telemetry(paths: list[str], out: Path, hand: str) -> int:
@@ -137,9 +156,10 @@ def run(args: argparse.Namespace) -> int:
     except bus.BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    joint_names = _task_joints(session, args.hand)
     t0 = time.monotonic()
     deadline = None if args.seconds is None else t0 + args.seconds
-    with bus.shutdown_on_signals() as stop, session, McapLog(out, args.hand) as mcap:
+    with bus.shutdown_on_signals() as stop, session, McapLog(out, args.hand, joint_names) as mcap:
         subs = [session.declare_subscriber(k, on_sample) for k in key_exprs]
         logger = BusLogger(mcap, args.hand)
         print(f"logging {' '.join(key_exprs)} to {out}", flush=True)

@@ -91,15 +91,20 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
             )
             if state is None:
                 return
+            try:
+                with lock:
+                    hand, cap = bridge.state_payloads(state)
+            except CommandError as exc:
+                drops.drop(str(sample.key_expr), str(exc))
+                return
             count["states"] += 1
-            with lock:
-                hand, cap = bridge.state_payloads(state)
             if count["states"] % every:
                 return
             if "clock" in publishers:
                 publishers["clock"].put(bridge.clock_payload(state))
             publishers["joint_states"].put(hand)
-            publishers["cap"].put(cap)
+            if cap is not None:
+                publishers["cap"].put(cap)
 
         def on_command(type_name: str):
             def handle(sample: zenoh.Sample) -> None:

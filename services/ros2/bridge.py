@@ -39,14 +39,29 @@ class Bridge:
         """CDR of ``/clock`` (rosgraph_msgs/msg/Clock) at the state's simulation time."""
         return rz.serialize(rz.clock_message(state.t), rm.CLOCK)
 
-    def state_payloads(self, state: HandState) -> tuple[bytes, bytes]:
-        """CDR of the hand's and the cap's JointState for one hand state."""
+    def state_payloads(self, state: HandState) -> tuple[bytes, bytes | None]:
+        """CDR of the hand's and the cap's JointState for one hand state (no cap: None).
+
+        Raises CommandError for a state that is not the Shadow hand's 24 joints (another
+        task's robot, e.g. the door task's arm + hand: not served).
+        """
         q = np.asarray(state.q, dtype=np.float64)
+        if q.shape != (hm.N_JOINTS,):
+            raise CommandError(
+                f"the bridge serves the Shadow hand's {hm.N_JOINTS} joints (cap turning); "
+                f"this state has {q.size}",
+                "q",
+            )
         self.latest_q = q
         velocity = self.velocity.update(state)
-        hand = rz.joint_state_message(rm.joint_state(state.t, q, velocity))
-        cap = rz.joint_state_message(rm.cap_state(state.t, state.cap_angle, state.cap_velocity))
-        return rz.serialize(hand, rm.JOINT_STATE), rz.serialize(cap, rm.JOINT_STATE)
+        hand = rz.serialize(
+            rz.joint_state_message(rm.joint_state(state.t, q, velocity)), rm.JOINT_STATE
+        )
+        if state.cap_angle is None:
+            return hand, None
+        cap_v = state.cap_velocity if state.cap_velocity is not None else 0.0
+        cap = rz.joint_state_message(rm.cap_state(state.t, state.cap_angle, cap_v))
+        return hand, rz.serialize(cap, rm.JOINT_STATE)
 
     def command(self, type_name: str, payload: bytes) -> np.ndarray:
         """A validated (24,) target [rad, our order and signs] from a command's CDR."""

@@ -135,3 +135,21 @@ def test_log_converts_controller_telemetry(tmp_path: Path) -> None:
     res = subprocess.run([*cmd, str(bad)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "not a controller telemetry CSV" in res.stderr
     assert not out.with_name("turn.mcap.tmp").exists()
+
+
+def test_another_tasks_joints_are_logged_by_their_own_names(tmp_path: Path) -> None:
+    from shared.mcap_log import McapLog
+    from shared.messages.physics import DoorState
+
+    names = ["ARTz", "ARRx", "ARRy", "ARRz", *hm.JOINT_NAMES]
+    q = np.linspace(-0.1, 0.1, 28)
+    door = DoorState(hinge=0.5, latch=0.2, handle=[0, 0, 0], palm=[0, 0, 0])
+    with McapLog(tmp_path / "door.mcap", "rh", names) as log:
+        log.hand_state(HandState(t=0.01, q=list(q), door=door))
+    with open(tmp_path / "door.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs = {ch.topic: ros for _, ch, _, ros in reader.iter_decoded_messages()}
+    assert list(msgs["/rh/joint_states"].name) == names
+    np.testing.assert_array_equal(np.array(msgs["/rh/joint_states"].position), q)
+    assert list(msgs["/rh/door/joint_states"].position) == [0.5, 0.2]
+    assert "/rh/cap/joint_states" not in msgs

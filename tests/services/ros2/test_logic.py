@@ -81,3 +81,11 @@ def test_settings_default_topics_and_refuse_bad_names(monkeypatch: pytest.Monkey
     monkeypatch.setenv("MM_ROS2_JOINT_STATES_TOPIC", "joint_states")
     with pytest.raises(SettingsError, match="MM_ROS2_JOINT_STATES_TOPIC"):
         load(Ros2Settings)
+
+
+def test_states_of_another_robot_are_refused_and_a_state_without_a_cap_has_no_cap() -> None:
+    b = Bridge()
+    with pytest.raises(CommandError, match="serves the Shadow hand's 24 joints"):
+        b.state_payloads(HandState(t=0.0, q=[0.0] * 28))
+    hand, cap = b.state_payloads(HandState(t=0.0, q=[0.0] * 24))
+    assert cap is None and hand[:4] == rz.CDR_LE_HEADER
