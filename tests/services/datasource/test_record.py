@@ -16,7 +16,7 @@ import zenoh
 
 from shared import bus, keys
 from shared.dataset import Dataset
-from shared.messages import DemonstrationMessage, DemosDone, RecordReply
+from shared.messages.demos import DemonstrationMessage, DemosDone, RecordReply
 from shared.settings import BusSettings
 from tests.utils import REPO, Proc, python_module
 
