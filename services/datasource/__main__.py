@@ -16,6 +16,7 @@ import time
 
 import zenoh
 
+from services.datasource import mcap_import
 from services.datasource import recorder as rec
 from services.datasource.settings import DatasourceSettings
 from shared import bus, keys
@@ -43,6 +44,8 @@ def handle_record(
 ) -> bytes:
     req = RecordRequest.parse(payload)
     t0 = time.perf_counter()
+    if req.source == "mcap":
+        return _import_mcap(session, req, t0)
     physics = PhysicsClient(session, settings.hand, settings.step_timeout_s, stop)
     physics.check_lockstep()
 
@@ -90,6 +93,47 @@ def handle_record(
         task=req.task,
         sequence_ids=[s.sequence_id for s in dataset.sequences],
         seed=req.seed,
+        demonstrator_version=dataset.demonstrator_version,
+        summary=summary,
+        out=req.out,
+    )
+    bus.put_json(session, keys.demos_done(req.task), done)
+    return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
+
+
+def _import_mcap(session: zenoh.Session, req: RecordRequest, t0: float) -> bytes:
+    """``source: mcap``: the files' JointState topics as demonstrations, published like a
+    recording (``mm/demos/<task>/<id>`` each, then ``done``)."""
+    radii = req.mcap_radius_cm or [None]
+    per_file = radii * len(req.mcap) if len(radii) == 1 else radii
+    dataset = mcap_import.import_mcap(req.mcap, per_file, req.samples, task=req.task)
+    for s in dataset.sequences:
+        bus.put_json(
+            session, keys.demo(req.task, s.sequence_id), DemonstrationMessage.from_demonstration(s)
+        )
+    log.info(
+        "imported %d demonstrations from %d MCAP file(s)", len(dataset.sequences), len(req.mcap)
+    )
+    if req.out:
+        try:
+            dataset.save(req.out)
+        except (OSError, DatasetError) as exc:
+            raise RequestError(f"cannot write {req.out}: {exc}", "out") from None
+    summary = [
+        RadiusSummary(
+            radius_cm=r["radius_cm"],
+            sequences=r["sequences"],
+            postures=r["postures"],
+            turned_deg_min=r["turned_deg_min"],
+            turned_deg_mean=r["turned_deg_mean"],
+            attempts=r["sequences"],
+        )
+        for r in dataset.summary()
+    ]
+    done = DemosDone(
+        task=req.task,
+        sequence_ids=[s.sequence_id for s in dataset.sequences],
+        seed=None,
         demonstrator_version=dataset.demonstrator_version,
         summary=summary,
         out=req.out,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from shared.keys import DEFAULT_TASK
 from shared.messages.core import FiniteFloat, KeyChunk, Message, Request
@@ -39,7 +39,32 @@ class RecordRequest(Request):
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
     task: KeyChunk = DEFAULT_TASK
     out: str | None = Field(default=None, description="also write the dataset file here (.npz)")
-    source: Literal["scripted"] = "scripted"
+    source: Literal["scripted", "mcap"] = Field(
+        default="scripted",
+        description="scripted: the demonstrator drives physics; mcap: import the `mcap` files "
+        "(sensor_msgs/JointState, Shadow names; no physics needed)",
+    )
+    mcap: Annotated[list[str], Field(max_length=100)] = Field(
+        default_factory=list, description="with source mcap: MCAP files readable by the datasource"
+    )
+    mcap_radius_cm: Annotated[list[Radius], Field(max_length=100)] = Field(
+        default_factory=list,
+        description="with source mcap, for files that do not say their radius: one for all "
+        "files or one per file",
+    )
+    samples: Annotated[int, Field(ge=2, le=10_000)] = Field(
+        default=40, description="with source mcap: postures per imported topic"
+    )
+
+    @model_validator(mode="after")
+    def _source_fields(self) -> RecordRequest:
+        if self.source == "mcap" and not self.mcap:
+            raise ValueError("source mcap needs the mcap files")
+        if self.source == "scripted" and (self.mcap or self.mcap_radius_cm):
+            raise ValueError("mcap and mcap_radius_cm need source mcap")
+        if len(self.mcap_radius_cm) not in (0, 1, len(self.mcap)):
+            raise ValueError(f"mcap_radius_cm: one radius or one per file ({len(self.mcap)})")
+        return self
 
 
 class RadiusSummary(Message):

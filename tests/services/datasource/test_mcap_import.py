@@ -155,3 +155,55 @@ def test_other_channels_of_a_bag_are_left_alone(tmp_path: Path) -> None:
         w.finish()
     (got,) = import_mcap([path], radius_cm=2.0, samples=None).sequences
     np.testing.assert_allclose(got.postures, hm.clamp_to_ranges(seq.postures), atol=1e-12)
+
+
+def test_the_service_imports_mcap_and_publishes_the_demonstrations(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    """``mm/datasource/record`` with ``source: mcap``: no physics involved."""
+    import json
+    import os
+
+    import zenoh
+
+    from shared import bus, keys
+    from shared.messages import DemonstrationMessage
+    from shared.messages.demos import DemosDone, RecordReply
+    from shared.settings import BusSettings
+    from tests.utils import python_module
+
+    source = make_dataset((2.0, 3.0), sequences_per_radius=1, seed=8, n_range=(30, 31))
+    paths = []
+    for seq in source.sequences:
+        path = tmp_path / f"bag-{seq.sequence_id}.mcap"
+        _foreign_mcap(path, seq.postures, seq.time_s)
+        paths.append(str(path))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    env["MM_BUS_CONNECT"] = router_endpoint
+    with (
+        python_module("services.datasource", env=env) as service,
+        bus.open_session(BusSettings(connect=[router_endpoint])) as session,
+    ):
+        service.wait_for_line("datasource ready", timeout=60)
+        sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(64))
+        bad = {"source": "mcap", "mcap": [str(tmp_path / "missing.mcap")], "mcap_radius_cm": [2.0]}
+        with pytest.raises(bus.BusError, match="missing.mcap: cannot read"):
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps(bad).encode())
+        with pytest.raises(bus.BusError, match="one radius or one per file"):
+            req = {"source": "mcap", "mcap": paths, "mcap_radius_cm": [2.0, 3.0, 3.5]}
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps(req).encode())
+        req = {"source": "mcap", "mcap": paths, "mcap_radius_cm": [2.0, 3.0], "samples": 1000}
+        reply = RecordReply.decode(
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps(req).encode())
+        )
+        assert reply.sequence_ids == [0, 1] and reply.demonstrator_version == "mcap-import-1"
+        got: dict[str, bytes] = {}
+        while "done" not in got:
+            sample = sub.recv()
+            got[str(sample.key_expr).rsplit("/", 1)[1]] = sample.payload.to_bytes()
+        for i, seq in enumerate(source.sequences):
+            msg = DemonstrationMessage.decode(got[str(i)])
+            assert msg.radius_cm == seq.radius_cm
+            np.testing.assert_allclose(msg.postures, hm.clamp_to_ranges(seq.postures), atol=1e-12)
+        assert DemosDone.decode(got["done"]).sequence_ids == [0, 1]
+        assert service.stop() == 0, service.output[-2000:]
