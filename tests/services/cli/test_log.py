@@ -57,10 +57,13 @@ def test_log_writes_states_targets_and_demonstrations_as_ros2_messages(
     ) as logger:  # fmt: skip
         logger.wait_for_line("logging", timeout=20)
         state_pub = bus_session.declare_publisher(keys.hand_state())
-        _wait_matching(state_pub)
-        bus_session.put(keys.demo("cap-turning", demo.sequence_id), demo.encode())
-        bus_session.put(keys.hand_target(), encode_joints(target))
-        bus_session.put(keys.hand_target(), b"not a joint vector")  # counted, skipped
+        demo_pub = bus_session.declare_publisher(keys.demo("cap-turning", demo.sequence_id))
+        target_pub = bus_session.declare_publisher(keys.hand_target())
+        for pub in (state_pub, demo_pub, target_pub):  # each of the logger's subscribers
+            _wait_matching(pub)
+        demo_pub.put(demo.encode())
+        target_pub.put(encode_joints(target))
+        target_pub.put(b"not a joint vector")  # counted, skipped
         logger.wait_for_line("dropped a payload on mm/hand/rh/target", timeout=10)
         logger.wait_for_line("receiving mm/demos/cap-turning/0", timeout=10)
         for i, q in enumerate(postures):

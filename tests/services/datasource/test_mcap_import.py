@@ -31,6 +31,15 @@ def _record(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+def _record_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """``manifolds record`` in this process (its main), for the quick error cases."""
+    from services.datasource.cli import main
+
+    code = main(list(args))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
 def _foreign_mcap(
     path: Path, q: np.ndarray, t: np.ndarray, topic: str = "/joint_states", drop: str = ""
 ) -> None:
@@ -85,7 +94,9 @@ def test_a_manifold_trains_from_an_mcap_recording(tmp_path: Path) -> None:
     assert len(import_mcap([again]).sequences) == 6
 
 
-def test_truncated_foreign_and_incomplete_files_get_a_clear_error(tmp_path: Path) -> None:
+def test_truncated_foreign_and_incomplete_files_get_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     good = write_dataset(make_dataset((2.0,), 1, seed=1, n_range=(30, 31)), tmp_path / "a.mcap")
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
@@ -108,10 +119,12 @@ def test_truncated_foreign_and_incomplete_files_get_a_clear_error(tmp_path: Path
         few: "missing Shadow joints: rh_THJ1",
     }
     for path, message in cases.items():
-        res = _record("--from-mcap", str(path), "--radius", "2.0", "--out", str(tmp_path / "x.npz"))
-        assert res.returncode == 2, (path, res.stdout, res.stderr)
-        assert str(path) in res.stderr
-        assert re.search(message, res.stderr), res.stderr
+        code, out, err = _record_here(
+            capsys, "--from-mcap", str(path), "--radius", "2.0", "--out", str(tmp_path / "x.npz")
+        )
+        assert code == 2, (path, out, err)
+        assert str(path) in err
+        assert re.search(message, err), err
     assert not (tmp_path / "x.npz").exists()
 
 
@@ -179,12 +192,14 @@ def test_the_service_imports_mcap_and_publishes_the_demonstrations(
         _foreign_mcap(path, seq.postures, seq.time_s)
         paths.append(str(path))
     env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    env["MM_BUS_CONNECT"] = router_endpoint
+    env.update(MM_BUS_CONNECT=router_endpoint, MM_BUS_INSTANCE="mcap-import")
     with (
         python_module("services.datasource", env=env) as service,
         bus.open_session(BusSettings(connect=[router_endpoint])) as session,
     ):
         service.wait_for_line("datasource ready", timeout=60)
+        # its token is declared after its queryable: seen here, the queryable is routed too
+        assert bus.wait_alive(session, "datasource", "mcap-import", timeout_s=10)
         sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(64))
         bad = {"source": "mcap", "mcap": [str(tmp_path / "missing.mcap")], "mcap_radius_cm": [2.0]}
         with pytest.raises(bus.BusError, match="missing.mcap: cannot read"):

@@ -211,7 +211,13 @@ def test_a_ros2_command_moves_the_hand(
     mark = bridge.mark()
     pub.publish(layout=layout, data=np.zeros(23))
     bridge.wait_for_line("data must hold 24 values", timeout=10, since=mark)
-    bus_session.put(pub.keyexpr, b"\x7fnot cdr at all")
+    raw_pub = bus_session.declare_publisher(pub.keyexpr)  # a client that is no ROS 2 node
+    matched = threading.Event()
+    listener = raw_pub.declare_matching_listener(lambda st: matched.set() if st.matching else None)
+    if not raw_pub.matching_status.matching:
+        _wait(matched, "the bridge's subscriber, seen from this session")
+    listener.undeclare()
+    raw_pub.put(b"\x7fnot cdr at all")
     bridge.wait_for_line("not CDR", timeout=10, since=mark)
     assert not got
 
