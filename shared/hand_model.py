@@ -210,7 +210,7 @@ def check_target(q: object, tolerance: float = TARGET_RANGE_TOLERANCE) -> np.nda
 # rh_WRJ2, FFJ3 is rh_FFJ4, LFJ4 is rh_LFJ5, THJ0 is rh_THJ1. Checked joint by joint
 # against right_hand.xml (MuJoCo Menagerie, 2024; the palm frames coincide: the knuckle
 # and thumb-base offsets are the same in both models):
-# - three axes point the other way: the first- and middle-finger knuckles (Menagerie
+# - four axes point the other way: the first- and middle-finger knuckles (Menagerie
 #   0 -1 0, ours 0 1 0; ring and little are 0 1 0 in both), the thumb's middle joint
 #   (THJ2: 0 -1 0 vs our THJ1 0 1 0) and the thumb's distal joint (rh_THJ1's body is
 #   turned -90 deg about z, so its axis 1 0 0 is 0 -1 0 in the parent frame, ours 0 1 0):

@@ -146,3 +146,8 @@ def test_shadow_order_names_the_missing_and_repeated_joints() -> None:
         hm.shadow_order([*hm.SHADOW_JOINT_NAMES, "rh_WRJ2"])
     with pytest.raises(ValueError, match="valid joints: rh_WRJ2"):
         hm.from_shadow_name("rh_FFJ9")
+
+
+def test_four_shadow_axes_are_reversed() -> None:
+    reversed_ = [hm.SHADOW_JOINT_NAMES[i] for i in np.flatnonzero(hm.SHADOW_SIGNS < 0)]
+    assert reversed_ == ["rh_FFJ4", "rh_MFJ4", "rh_THJ2", "rh_THJ1"]
