@@ -208,8 +208,9 @@ def check_target(q: object, tolerance: float = TARGET_RANGE_TOLERANCE) -> np.nda
 # shadow_hand/right_hand.xml name the joints with the hand's prefix (``rh_``) and number
 # them one higher than the gymnasium-robotics model used here: our WRJ1 is Shadow's
 # rh_WRJ2, FFJ3 is rh_FFJ4, LFJ4 is rh_LFJ5, THJ0 is rh_THJ1. Checked joint by joint
-# against right_hand.xml (MuJoCo Menagerie, 2024; the palm frames coincide: the knuckle
-# and thumb-base offsets are the same in both models):
+# against Menagerie's right_hand.xml (the palm frames coincide: the FF/MF/RF knuckles
+# sit at the same offsets in both models, the thumb base within 0.5 mm with the same
+# 45 deg tilt; the little finger's metacarpal sits elsewhere, its axis is the same):
 # - four axes point the other way: the first- and middle-finger knuckles (Menagerie
 #   0 -1 0, ours 0 1 0; ring and little are 0 1 0 in both), the thumb's middle joint
 #   (THJ2: 0 -1 0 vs our THJ1 0 1 0) and the thumb's distal joint (rh_THJ1's body is
