@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from services.physics.settings import PhysicsSettings
+from shared import hand_model as hm
 from shared import tasks
 from shared.errors import InputError
 from shared.messages import (
@@ -264,10 +265,15 @@ class PhysicsCore:
             steps = self.sim.steps
             target = [float(v) for v in self.sim.target]
             timestep = float(self.sim.model.opt.timestep)
+        shadow = tuple(self.task.joint_names) == hm.JOINT_NAMES
         return PhysicsInfo(
             hand=s.hand,
             task=self.task.describe(),
             joint_names=list(self.task.joint_names),
+            # Shadow Robot's names and signs: for the gymnasium Shadow hand's 24 joints only
+            # (checked against that model; the door task's Adroit arm + hand is another)
+            shadow_joint_names=list(hm.SHADOW_JOINT_NAMES) if shadow else [],
+            shadow_joint_signs=[float(v) for v in hm.SHADOW_SIGNS] if shadow else [],
             joint_ranges=[[float(lo), float(hi)] for lo, hi in self.task.joint_ranges],
             actuated_joints=list(self.sim.actuated_joints),
             fingertips=list(self.sim.fingertips),
