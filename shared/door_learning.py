@@ -17,6 +17,8 @@
   :class:`BehaviourCloning` (an MLP from the env's 39-D observation to its action).
 * :func:`leave_one_demonstration_out`: the held-out posture error of the manifold and
   the ProMP (RMS degrees over the 24 hand joints).
+* :func:`practice`: the manifold's own strategy tried in the simulator on seeded doors;
+  its successes join the people's demonstrations (one round; :func:`learn`).
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ class DoorDemo:
     hinge: np.ndarray  # (T,) as recorded
     observations: np.ndarray  # (T, 39)
     actions: np.ndarray  # (T, 28)
+    #: the manifold phases a practice episode commanded (None: a person's, aligned by events)
+    given_phase: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -67,6 +71,8 @@ class DoorDemo:
         return float(latch), float(max(hinge, latch + 1e-3))
 
     def aligned_phase(self, anchor_phases: tuple[float, float]) -> np.ndarray:
+        if self.given_phase is not None:
+            return self.given_phase
         a_latch, a_hinge = self.anchors()
         return np.interp(self.time_phase, [0.0, a_latch, a_hinge, 1.0], [0.0, *anchor_phases, 1.0])
 
@@ -87,8 +93,9 @@ def prepare(demos: Sequence[DapgDemo]) -> list[DoorDemo]:
 
 
 def anchor_phases(demos: Sequence[DoorDemo]) -> tuple[float, float]:
-    """The phases the events are aligned to: their median time fractions."""
-    a = np.median(np.array([d.anchors() for d in demos]), axis=0)
+    """The phases the events are aligned to: their median time fractions in the people's
+    demonstrations (practice episodes are already on the manifold's phases)."""
+    a = np.median(np.array([d.anchors() for d in demos if d.given_phase is None]), axis=0)
     return float(a[0]), float(a[1])
 
 
@@ -269,18 +276,96 @@ def monotonic_time(manifold: Manifold, demos: Sequence[DoorDemo]) -> float:
     return ok / total
 
 
+def practice(
+    manifold: Manifold,
+    seeds: Sequence[int],
+    *,
+    first_index: int = 1000,
+    progress: Progress | None = None,
+) -> list[DoorDemo]:
+    """Episodes of the manifold's own strategy in the simulator (the env's seeded doors);
+    the successful ones as demonstrations on the manifold's phases.
+
+    What the people did does not open the door in this simulator most of the time (their
+    actions replayed open it in 6 of 25): practice adds movements that do, at the door
+    positions the env draws, to learn from with the people's.
+    """
+    from shared.door_policy import ManifoldDoorPolicy
+    from shared.door_sim import DoorSim
+    from shared.messages.physics import DoorResetRequest
+
+    sim = DoorSim()
+    kept: list[DoorDemo] = []
+    for k, seed in enumerate(seeds):
+        policy = ManifoldDoorPolicy(manifold)
+        sim.reset_to(DoorResetRequest(seed=int(seed)))
+        state = sim.state()
+        policy.start(state, door.EPISODE_STEPS)
+        rows, phases, states = [], [], []
+        for _ in range(door.EPISODE_STEPS):
+            rows.append(policy.target(state))
+            phases.append(policy.phase)
+            states.append(state)
+            sim.set_target(rows[-1])
+            sim.step(door.FRAME_SKIP)
+            state = sim.state()
+        hinge = np.array([s.door.hinge for s in states[1:]] + [state.door.hinge])
+        if progress is not None:
+            progress("practice", (k + 1) / len(seeds), f"practice episode {k + 1}/{len(seeds)}")
+        if hinge.max() < door.SUCCESS_HINGE_RAD:
+            continue
+        # one posture per phase: the last one commanded there (time is held at events)
+        ph = np.asarray(phases)
+        _, last_rev = np.unique(ph[::-1], return_index=True)
+        keep = np.sort(len(ph) - 1 - last_rev)
+        ph, q = ph[keep], np.asarray(rows)[keep]
+        obs = np.array([observation(states[i]) for i in keep])
+        if ph[0] > 0.0:
+            ph, q, obs = np.r_[0.0, ph], np.vstack([q[:1], q]), np.vstack([obs[:1], obs])
+        if ph[-1] < 1.0:
+            ph, q, obs = np.r_[ph, 1.0], np.vstack([q, q[-1:]]), np.vstack([obs, obs[-1:]])
+        kept.append(DoorDemo(
+            index=first_index + int(seed), targets=q, door_pos=np.asarray(sim.door_pos),
+            latch=obs[:, OBS_LATCH], hinge=obs[:, OBS_HINGE], observations=obs,
+            actions=np.zeros_like(q), given_phase=ph,
+        ))  # fmt: skip
+    return kept
+
+
+#: the practice the trainer runs by default: env seeds 0..99 (evaluations use 1000 on)
+PRACTICE_SEEDS = range(0, 100)
+
+
 def learn(
-    demos: Sequence[DapgDemo], *, run_evaluation: bool = True, progress: Progress | None = None
-) -> tuple[Manifold, dict[str, float]]:
-    """The door manifold of all demonstrations and its metrics (the trainer's job)."""
+    demos: Sequence[DapgDemo],
+    *,
+    run_evaluation: bool = True,
+    progress: Progress | None = None,
+    practice_seeds: Sequence[int] = PRACTICE_SEEDS,
+) -> list[tuple[str, Manifold, dict[str, float]]]:
+    """The door manifolds and their metrics (the trainer's job): ``("-human", ...)`` from
+    the 25 people alone, and ``("", ...)`` from the people and one round of practice
+    (:func:`practice` on ``practice_seeds``; empty: no practice, the people's only)."""
     t0 = time.perf_counter()
     prepared = prepare(demos)
-    manifold = build_manifold(prepared)
+    human = build_manifold(prepared)
     metrics = {"train_time_s": time.perf_counter() - t0, "n_sequences": float(len(prepared))}
     if run_evaluation:
         metrics |= leave_one_demonstration_out(prepared, progress=progress)
-        metrics["monotonic_time"] = monotonic_time(manifold, prepared)
-    return manifold, metrics
+        metrics["monotonic_time"] = monotonic_time(human, prepared)
+    if not len(practice_seeds):
+        return [("", human, metrics)]
+    t1 = time.perf_counter()
+    practised = practice(human, practice_seeds, progress=progress)
+    manifold = build_manifold([*prepared, *practised])
+    p_metrics = metrics | {
+        "practice_episodes": float(len(practice_seeds)),
+        "practice_successes": float(len(practised)),
+        "practice_time_s": time.perf_counter() - t1,
+    }
+    manifold.extra |= {"practice_episodes": float(len(practice_seeds)),
+                       "practice_successes": float(len(practised))}  # fmt: skip
+    return [("", manifold, p_metrics), ("-human", human, metrics)]
 
 
 #: the vendored file the learner reads (data/dapg-door, plain arrays)
@@ -288,8 +373,12 @@ VENDORED_FILE = "door-v0-human-demos.npz"
 
 
 def learn_vendored(
-    task: Any, *, run_evaluation: bool = True, progress: Progress | None = None
-) -> tuple[Manifold, dict[str, float]]:
+    task: Any,
+    *,
+    run_evaluation: bool = True,
+    progress: Progress | None = None,
+    practice_seeds: Sequence[int] = PRACTICE_SEEDS,
+) -> list[tuple[str, Manifold, dict[str, float]]]:
     """:func:`learn` on the task's vendored demonstrations (the task's ``learner``)."""
     from shared import dapg
 
@@ -297,11 +386,14 @@ def learn_vendored(
         dapg.load(task.demonstrations / VENDORED_FILE),
         run_evaluation=run_evaluation,
         progress=progress,
+        practice_seeds=practice_seeds,
     )
 
 
 __all__ = [
+    "PRACTICE_SEEDS",
     "VENDORED_FILE",
+    "practice",
     "learn_vendored",
     "BehaviourCloning",
     "DoorConfig",

@@ -3,13 +3,8 @@ through a physics service (no Zenoh here beyond the :class:`PhysicsClient`).
 
 The door position is not given to any method: each infers it from the handle position
 physics reports at the start (``handle - HANDLE_OFFSET``), standing in for perception.
-
-The manifold strategy evaluates the door manifold at that position and advances its
-time coordinate closed loop: at the nominal pace while reaching, held at the latch's
-phase until the latch has turned and at the hinge's phase until the door has begun to
-open (the demonstrations' events, learned with the manifold), then twice as fast
-through the pull (people pulled slowly; the episode has 200 steps), and held once the
-door is open.
+The manifold strategy is :class:`shared.door_policy.ManifoldDoorPolicy` (the trainer's
+practice runs it too).
 """
 
 from __future__ import annotations
@@ -21,19 +16,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from shared.door_learning import BehaviourCloning, DoorDemo, KernelAverage, NearestReplay, fit_promp
+from shared.door_policy import ManifoldDoorPolicy, door_position
 from shared.manifold import Manifold
 from shared.messages.physics import DoorResetRequest, HandState
 from shared.physics_client import PhysicsClient
 from shared.tasks import door_opening as door
 
-GRID = 400  # phase resolution of the precomputed trajectory
 #: DAPG's own rule, reported beside the task's: the door open for more than 25 steps
 DAPG_OPEN_STEPS = 25
-
-
-def door_position(state: HandState) -> np.ndarray:
-    """Where the door is, from where its handle is (the door closed)."""
-    return np.asarray(state.door.handle) - door.HANDLE_OFFSET
 
 
 class Policy(Protocol):
@@ -44,48 +34,6 @@ class Policy(Protocol):
 
     def target(self, state: HandState) -> np.ndarray:
         """The next target from the current state (closed loop)."""
-
-
-@dataclass
-class ManifoldDoorPolicy:
-    """The door manifold with a closed-loop (or, ``gated=False``, an open-loop) time."""
-
-    manifold: Manifold
-    gated: bool = True
-    reach_rate: float = 1.0  # phase per episode, until the latch turned
-    turn_rate: float = 1.0  # until the door began to open
-    pull_rate: float = 2.0  # afterwards
-    gate: float = 0.02  # how far past an event's phase time may run ahead of it
-
-    def __post_init__(self) -> None:
-        self.closed_loop = self.gated
-        self.latch_phase = float(self.manifold.extra["latch_phase"])
-        self.hinge_phase = float(self.manifold.extra["hinge_phase"])
-
-    def start(self, state: HandState, steps: int) -> np.ndarray | None:
-        grid = np.linspace(0.0, 1.0, GRID + 1)
-        self.trajectory = self.manifold.evaluate(grid, door_position(state))
-        self.steps = steps
-        self.phase = 0.0
-        if not self.gated:
-            idx = np.round(np.linspace(1.0 / steps, 1.0, steps) * GRID).astype(int)
-            return self.trajectory[idx]
-        return None
-
-    def target(self, state: HandState) -> np.ndarray:
-        d = state.door
-        latched = d.latch < door.LATCH_TURNED_RAD
-        closed = d.hinge < door.HINGE_OPENING_RAD
-        rate = self.reach_rate if latched else self.turn_rate if closed else self.pull_rate
-        phase = self.phase + rate / self.steps
-        if latched:
-            phase = min(phase, self.latch_phase + self.gate)
-        elif closed:
-            phase = min(phase, self.hinge_phase + self.gate)
-        if d.hinge >= door.SUCCESS_HINGE_RAD + 0.05:
-            phase = self.phase  # open: hold it there
-        self.phase = min(phase, 1.0)
-        return self.trajectory[int(round(self.phase * GRID))]
 
 
 @dataclass
@@ -120,12 +68,15 @@ def promp_plan(demos: list[DoorDemo]) -> Callable[[np.ndarray, int], np.ndarray]
 
 
 def policies(
-    manifold: Manifold | None, demos: list[DoorDemo], methods: list[str], seed: int = 0
+    manifolds: dict[str, Manifold], demos: list[DoorDemo], methods: list[str], seed: int = 0
 ) -> dict[str, Policy]:
-    """The methods asked for (see :data:`METHODS`), built from the same demonstrations."""
+    """The methods asked for (see :data:`METHODS`), built from the same demonstrations;
+    ``manifolds``: the stored ones the manifold methods use (``manifold``,
+    ``manifold-human``)."""
     builders: dict[str, Callable[[], Policy]] = {
-        "manifold": lambda: ManifoldDoorPolicy(manifold),
-        "manifold-open-loop": lambda: ManifoldDoorPolicy(manifold, gated=False),
+        "manifold": lambda: ManifoldDoorPolicy(manifolds["manifold"]),
+        "manifold-human": lambda: ManifoldDoorPolicy(manifolds["manifold-human"]),
+        "manifold-open-loop": lambda: ManifoldDoorPolicy(manifolds["manifold"], gated=False),
         "replay-nearest": lambda: PlanPolicy(NearestReplay(demos).plan),
         "kernel-average": lambda: PlanPolicy(KernelAverage(demos).plan),
         "promp": lambda: PlanPolicy(promp_plan(demos)),
@@ -134,7 +85,12 @@ def policies(
     return {m: builders[m]() for m in methods}
 
 
-METHODS = ("manifold", "manifold-open-loop", "replay-nearest", "kernel-average", "promp", "bc")
+METHODS = (
+    "manifold", "manifold-human", "manifold-open-loop", "replay-nearest", "kernel-average",
+    "promp", "bc",
+)  # fmt: skip
+#: which stored manifold each manifold method uses: the store name plus this suffix
+MANIFOLD_SUFFIX = {"manifold": "", "manifold-human": "-human", "manifold-open-loop": ""}
 
 
 @dataclass
@@ -183,6 +139,7 @@ def run_trial(
 
 __all__ = [
     "DAPG_OPEN_STEPS",
+    "MANIFOLD_SUFFIX",
     "METHODS",
     "BCPolicy",
     "ManifoldDoorPolicy",

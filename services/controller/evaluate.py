@@ -54,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--manifold",
         default=DEFAULT_DOOR_MANIFOLD,
-        help=f"store name of the door manifold, NAME or NAME:VERSION ({DEFAULT_DOOR_MANIFOLD})",
+        help=f"store name of the door manifold, NAME or NAME:VERSION ({DEFAULT_DOOR_MANIFOLD}); "
+        "manifold-human uses NAME-human (latest)",
     )
     parser.add_argument(
         "--hand",
@@ -164,11 +165,16 @@ def run(args: argparse.Namespace) -> int:
         return 2
     task = tasks.get(args.task)
     demos = prepare(dapg.load(task.demonstrations / VENDORED_FILE))
-    manifold = version = None
-    needs_manifold = any(m.startswith("manifold") for m in args.methods)
+    manifolds, versions = {}, {}
+    name, _, pinned = args.manifold.partition(":")
     try:
-        if needs_manifold:
-            manifold, version = _manifold(args.manifold)
+        for method in args.methods:
+            suffix = door_methods.MANIFOLD_SUFFIX.get(method)
+            if suffix is None:
+                continue
+            spec = name + suffix + (f":{pinned}" if pinned and not suffix else "")
+            manifolds[method], v = _manifold(spec)
+            versions[method] = f"{name + suffix}:{v}"
     except StoreError as exc:
         print(
             f"error: {exc}\n(train it first: manifolds train --task {task.name})", file=sys.stderr
@@ -179,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if not args.json:
         print(f"building the baselines from {len(demos)} demonstrations ...", file=sys.stderr)
-    policies = door_methods.policies(manifold, demos, args.methods, seed=args.seed)
+    policies = door_methods.policies(manifolds, demos, args.methods, seed=args.seed)
     seeds = list(range(args.seed, args.seed + args.trials))
 
     def progress(name: str, done: int, total: int) -> None:
@@ -207,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "trials": args.trials,
         "success_rule": task.success_rule,
-        "manifold": None if version is None else f"{args.manifold.partition(':')[0]}:{version}",
+        "manifolds": versions,
         "methods": {name: summarise(trials) for name, trials in results.items()},
     }
     if args.plot:

@@ -652,8 +652,8 @@ class Pipeline:
         steps = 4
         s.update(0, steps, "door physics (lockstep)")
         system.start(system.door_children(), cfg.timeout_s, self.stop)
-        s.update(1, steps, "training the door manifold from 25 human demonstrations")
-        trained = json.loads(system.run_cli("train", "--task", DOOR_TASK, "--json"))
+        s.update(1, steps, "training the door manifold: 25 human demonstrations, 100 practice")
+        trained, human = json.loads(system.run_cli("train", "--task", DOOR_TASK, "--json"))
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
             f"{trained['metrics']['lodo_rms_deg']:.2f} deg (ProMP "
@@ -678,7 +678,8 @@ class Pipeline:
         for m in report["methods"].values():
             m.pop("per_trial", None)  # the report keeps the summary; the plot shows each trial
         self.results["door"] = {
-            "trained": trained, "evaluation": report, "plot": plot.name, "videos": videos,
+            "trained": trained, "human": human, "evaluation": report, "plot": plot.name,
+            "videos": videos,
         }  # fmt: skip
         k = report["methods"].get("manifold", {})
         s.note = f"manifold {k.get('successes')}/{k.get('trials')} opened"

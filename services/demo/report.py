@@ -443,7 +443,12 @@ def door_blocks(door: dict) -> list[Block]:
         "p",
         f"The door manifold (time x door position x, y, z) was trained from DAPG's 25 "
         f"human demonstrations (Adroit hand on a 4-DoF arm, 28 joints; data/dapg-door) "
-        f"and stored as {tr['name']} v{tr['version']}. Leave-one-demonstration-out error over "
+        f"and stored as {door['human']['name']} v{door['human']['version']} (method "
+        f"manifold-human); {tr['name']} v{tr['version']} (method manifold) adds the "
+        f"{m.get('practice_successes', 0):.0f} successful of "
+        f"{m.get('practice_episodes', 0):.0f} practice episodes of its own strategy on env seeds "
+        f"0..{m.get('practice_episodes', 1) - 1:.0f}, which no evaluation uses. "
+        f"Leave-one-demonstration-out error over "
         f"the 24 hand joints: **{m['lodo_rms_deg']:.2f} deg** RMS (contextual ProMP "
         f"{m['lodo_rms_deg_promp']:.2f} deg). Every method ran the same {ev['trials']} "
         f"env-seeded episodes (seeds {ev['seed']}..{ev['seed'] + ev['trials'] - 1}, 200 steps "

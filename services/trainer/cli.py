@@ -31,6 +31,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="construction method (both: NAME-paper and NAME-structured, one table)",
     )
     parser.add_argument("--name", help="store name of the manifold (default: the task's name)")
+    parser.add_argument(
+        "--practice",
+        type=int,
+        default=None,
+        metavar="N",
+        help="tasks with vendored demonstrations: practice episodes on env seeds 0..N-1 "
+        "whose successes are learned from too (default 100; 0: the demonstrations only)",
+    )
     parser.add_argument("--task", default=DEFAULT_TASK)
     parser.add_argument("--json", action="store_true", help="print the reply(s) as JSON only")
     parser.add_argument("--no-upload", action="store_true", help="do not upload to the store")
@@ -150,39 +158,47 @@ def _run_vendored(args: argparse.Namespace) -> int:
         return 2
     bar = ProgressBar(f"{args.name} ({task.name})")
     bar("load", 0.0, f"the demonstrations in {task.demonstrations}")
+    practice = 100 if args.practice is None else args.practice
+    if not 0 <= practice <= 10_000:
+        print("error: --practice must be within 0..10000", file=sys.stderr)
+        return 2
     try:
-        manifold, metrics = task.learner_function()(
-            task, run_evaluation=not args.no_eval, progress=bar
-        )
+        learned = task.learner_function()(
+            task, run_evaluation=not args.no_eval, progress=bar,
+            practice_seeds=range(practice),
+        )  # fmt: skip
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    version = None
-    if not args.no_upload:
-        bar("upload", 0.97, "uploading to the store")
-        try:
-            version = store_upload(
-                args.name, manifold, task=task.name, method=manifold.method, metrics=metrics
-            )
-        except StoreError as exc:
-            print(f"error: {exc} (use --no-upload to train without the store)", file=sys.stderr)
-            return 1
+    replies = []
+    for suffix, manifold, metrics in learned:
+        name = args.name + suffix
+        version = None
+        if not args.no_upload:
+            bar("upload", 0.97, f"uploading {name} to the store")
+            try:
+                version = store_upload(
+                    name, manifold, task=task.name, method=manifold.method, metrics=metrics
+                )
+            except StoreError as exc:
+                print(f"error: {exc} (use --no-upload to train without the store)",
+                      file=sys.stderr)  # fmt: skip
+                return 1
+        replies.append({
+            "name": name, "version": version, "method": manifold.method, "task": task.name,
+            "uploaded": version is not None, "n_samples": manifold.n_samples,
+            "parameters": manifold.param_names, "metrics": metrics,
+        })  # fmt: skip
     bar("done", 1.0, f"{args.name}: done")
-    reply = {
-        "name": args.name,
-        "version": version,
-        "method": manifold.method,
-        "task": task.name,
-        "uploaded": version is not None,
-        "n_samples": manifold.n_samples,
-        "parameters": manifold.param_names,
-        "metrics": metrics,
-    }
     if args.json:
-        print(json.dumps(reply, indent=2))
+        print(json.dumps(replies[0] if len(replies) == 1 else replies, indent=2))
         return 0
-    for key, value in metrics.items():
-        print(f"{key:>22}: {value:.4g}")
-    stored = f"stored as {args.name} version {version}" if version else "not uploaded"
-    print(f"{args.name} ({task.name}): {manifold.n_samples} samples; {stored}")
+    for r in replies:
+        print(f"{r['name']}:")
+        for key, value in r["metrics"].items():
+            print(f"{key:>22}: {value:.4g}")
+        stored = (
+            f"stored as {r['name']} version {r['version']}" if r["uploaded"] else "not uploaded"
+        )
+        print(f"{r['name']} ({task.name}): {r['n_samples']} samples; {stored}")
     return 0

@@ -33,6 +33,7 @@ from shared.ukr import limit_blas_threads
 log = logging.getLogger("mm.trainer")
 
 Progress = Callable[[str, float, str], None]
+UPLOAD_TIMEOUT_S = 60.0
 #: upload(name, manifold, *, task, method, metrics) -> stored version
 Uploader = Callable[..., int]
 
@@ -60,9 +61,12 @@ def store_upload(
     name: str, manifold: Manifold, *, task: str, method: str, metrics: dict[str, float]
 ) -> int:
     """Upload to the store's REST API (``MM_STORE_URL``, ``MM_STORE_TOKEN``); the new version."""
+    from shared.settings import StoreClientSettings
     from shared.store_client import StoreClient
 
-    with StoreClient() as store:
+    settings = StoreClientSettings()
+    # an upload is one large request, rare and worth waiting for on a busy machine
+    with StoreClient(settings, timeout_s=max(settings.timeout_s, UPLOAD_TIMEOUT_S)) as store:
         created = store.upload(name, manifold.to_dict(), task=task, method=method, metrics=metrics)
     return int(created["version"])
 

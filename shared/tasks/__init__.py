@@ -64,8 +64,9 @@ class Task:
     #: joints a posture error is measured over (the hand: not an arm that moves with it)
     error_joints: slice = field(default_factory=lambda: slice(None))
     demonstrations: Path | None = None  # vendored recordings, if the task has any
-    #: "module:function" that learns the task's manifold from its vendored recordings:
-    #: ``learn(task, *, run_evaluation, progress) -> (Manifold, metrics)``
+    #: "module:function" that learns the task's manifolds from its vendored recordings:
+    #: ``learn(task, *, run_evaluation, progress, practice_seeds) -> [(name suffix,
+    #: Manifold, metrics), ...]`` (the first, suffix "", is the task's manifold)
     learner: str | None = None
 
     @property

@@ -59,20 +59,28 @@ def test_a_missing_manifold_is_a_clear_error_not_a_retrain(services: dict[str, s
 
 
 def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) -> None:
-    res = _manifolds(services, "train", "--task", door.TASK, "--no-eval", "--json")
+    res = _manifolds(services, "train", "--task", door.TASK, "--no-eval", "--practice", "6",
+                     "--json")  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
-    trained = json.loads(res.stdout)
-    assert trained["name"] == door.TASK and trained["version"] == 1
-    assert trained["parameters"] == list(door.DOOR_POS_NAMES)
+    practised, human = json.loads(res.stdout)
+    assert (practised["name"], human["name"]) == (door.TASK, f"{door.TASK}-human")
+    assert practised["version"] == human["version"] == 1
+    assert practised["parameters"] == list(door.DOOR_POS_NAMES)
+    assert practised["metrics"]["practice_episodes"] == 6
+    # the successful practice episodes are learned from beside the 25 people's
+    extra = practised["metrics"]["practice_successes"]
+    assert practised["n_samples"] == human["n_samples"] + 60 * extra
 
     plot = tmp_path / "door.png"
     res = _manifolds(services, "evaluate", "--trials", "2", "--seed", "3", "--methods",
-                     "manifold", "replay-nearest", "--json", "--plot", str(plot))  # fmt: skip
+                     "manifold", "manifold-human", "replay-nearest", "--json", "--plot",
+                     str(plot))  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     report = json.loads(res.stdout)
     assert report["task"] == door.TASK and report["seed"] == 3
-    assert report["manifold"] == f"{door.TASK}:1"
-    assert set(report["methods"]) == {"manifold", "replay-nearest"}
+    assert report["manifolds"] == {"manifold": f"{door.TASK}:1",
+                                   "manifold-human": f"{door.TASK}-human:1"}  # fmt: skip
+    assert set(report["methods"]) == {"manifold", "manifold-human", "replay-nearest"}
     for r in report["methods"].values():
         assert r["trials"] == 2 and 0 <= r["successes"] <= 2
         assert r["success_rate"] == r["successes"] / 2
@@ -85,7 +93,7 @@ def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) 
             assert t["success"] == (t["max_hinge"] >= door.SUCCESS_HINGE_RAD)
     # the same seeds put the door in the same places for every method
     doors = [[t["door_pos"] for t in r["per_trial"]] for r in report["methods"].values()]
-    assert doors[0] == doors[1]
+    assert doors[0] == doors[1] == doors[2]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
