@@ -38,6 +38,8 @@ import math
 from typing import Any
 
 import numpy as np
+from scipy.sparse import csr_array
+from scipy.spatial import cKDTree
 
 from ._validation import (
     DTYPE,
@@ -188,6 +190,14 @@ class _Sequences:
             return empty, empty
         return np.concatenate(rows), np.concatenate(cols)
 
+    def positions(self) -> np.ndarray:
+        """Position of every row within its sequence (order of appearance)."""
+        g = self.group_sorted
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+        pos = np.empty(self.n, dtype=np.int64)
+        pos[self.order] = np.arange(self.n) - starts[g]
+        return pos
+
 
 def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> None:
     counts = np.bincount(rows, minlength=n)
@@ -201,11 +211,61 @@ def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> Non
 # ---------------------------------------------------------------------------------------
 # The fast evaluator
 # ---------------------------------------------------------------------------------------
+# Up to _DENSE_MAX_N samples the objective is computed as one N x N block, exactly as
+# before.  Above it (method "auto"), neighbour lists are used while they hold at most
+# _SPARSE_MAX_FILL N^2 entries, else the same dense computation in blocks of columns
+# with work buffers of at most _BLOCK_BYTES each.  Every path gives the dense result up to
+# rounding (see _Problem).
+_DENSE_MAX_N = 2048
+_BLOCK_BYTES = 32 * 2**20
+_MIN_BLOCK = 64
+_SPARSE_MAX_FILL = 0.1
+# Neighbour lists hold every Gaussian pair with d/2 <= 50 (the rest weigh below
+# exp(-50) ~ 2e-22) and every quartic pair in the support (d < 1).  A list is built at
+# (1 + _SKIN) times that radius and reused until some point has moved by more than
+# _SKIN / 2 radii since, so it always holds every pair within the radius (a Verlet list).
+_GAUSS_CUTOFF = 50.0
+_SKIN = 0.2
+_EPS = 2.0**-52
+
+
+class _NeighbourList:
+    """Symmetric pattern of the pairs within the list radius, as CSR (diagonal included)."""
+
+    def __init__(self, Z: np.ndarray, indptr: np.ndarray, indices: np.ndarray):
+        self.Z = Z.copy()  # the positions it was built at
+        self.indptr = indptr
+        self.indices = indices
+        self.rows = np.repeat(np.arange(Z.shape[0]), np.diff(indptr))
+
+    @property
+    def nnz(self) -> int:
+        return int(self.indices.size)
+
+
 class _Problem:
     """Evaluate ``R(X)`` and ``dR/dX`` repeatedly for fixed data ``Y`` and settings.
 
-    Work buffers (two ``N x N`` arrays of ``dtype``) are allocated once and reused, so an
-    L-BFGS run does not page-fault fresh memory on every call.
+    ``method`` chooses how (all give the dense result up to rounding):
+
+    * ``"dense"``: one ``N x N`` block; two ``N x N`` work buffers of ``dtype``,
+      allocated once and reused, so an L-BFGS run does not page-fault fresh memory on
+      every call;
+    * ``"blocked"``: the same computation one block of columns at a time, with work
+      buffers of ``N x block_size`` (default: at most 32 MB each); one pass per
+      evaluation, since column ``j`` of every ``N x N`` array depends only on column
+      ``j`` of the kernel matrix;
+    * ``"sparse"``: neighbour lists from :class:`scipy.spatial.cKDTree` in the embedded
+      coordinates (where periodic distances are Euclidean), ``O(nnz (D + m D))`` per
+      evaluation in sparse products.  The quartic kernel is exactly zero outside them;
+      the Gaussian drops weights below ``exp(-50)``, and every column whose kernel sum
+      is below ``N exp(-50) / eps`` (so that the dropped mass could exceed ``eps``
+      relative) is computed densely instead;
+    * ``"auto"`` (default): ``"dense"`` up to ``N = 2048`` (bit for bit the computation
+      of earlier versions), above it ``"sparse"`` while the lists hold at most 10 % of
+      ``N^2`` entries, else ``"blocked"``.
+
+    The neighbour lists are computed in float64 whatever ``dtype``.
     """
 
     def __init__(
@@ -217,39 +277,87 @@ class _Problem:
         sequence_ids: np.ndarray | None,
         embedding: _Embedding,
         dtype: Any = np.float64,
+        method: str = "auto",
+        block_size: int | None = None,
     ):
         self.N, self.D = Y.shape
         self.kernel = kernel
         self.leave_out = leave_out
         self.embedding = embedding
         self.dtype = np.dtype(dtype)
+        self.method = method
         self.Yc = Y - Y.mean(axis=0)
-        self.Y1 = np.hstack([self.Yc, np.ones((self.N, 1))]).astype(self.dtype)
-        rows, cols = _Sequences(sequence_ids, self.N).masked_pairs(leave_out)
+        self.Y1_64 = np.hstack([self.Yc, np.ones((self.N, 1))])
+        self.Y1 = self.Y1_64.astype(self.dtype)
+        sequences = _Sequences(sequence_ids, self.N)
+        rows, cols = sequences.masked_pairs(leave_out)
         _check_mask_leaves_partners(rows, self.N, leave_out)
         self.mask_rows, self.mask_cols = rows, cols
-        self.mask_flat = rows * self.N + cols
+        by_col = np.argsort(cols, kind="stable")
+        self._mask_rows_c, self._mask_cols_c = rows[by_col], cols[by_col]
+        self.group = sequences.group
+        self.position = sequences.positions()
+        if block_size is None:
+            if method == "dense" or (method == "auto" and self.N <= _DENSE_MAX_N):
+                block_size = self.N
+            else:
+                block_size = max(_MIN_BLOCK, _BLOCK_BYTES // (self.N * self.dtype.itemsize))
+        self.block_size = int(min(self.N, block_size))
         self._buffers: tuple[np.ndarray, np.ndarray] | None = None
+        self.radius = 1.0 if kernel == "quartic" else math.sqrt(2.0 * _GAUSS_CUTOFF)
+        self._lists: _NeighbourList | None = None
+        self.n_list_builds = 0  # statistics, for the benchmark
+        self.n_sparse_calls = 0
 
     def set_embedding(self, embedding: _Embedding) -> None:
         self.embedding = embedding
+        self._lists = None
 
     def _masked_rows_of(self, j: int) -> np.ndarray:
-        return self.mask_rows[self.mask_cols == j]
+        lo, hi = np.searchsorted(self._mask_cols_c, [j, j + 1])
+        return self._mask_rows_c[lo:hi]
 
-    def _buffers_(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._buffers is None:
-            shape = (self.N, self.N)
-            self._buffers = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
-        return self._buffers
+    def _work(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Two C-contiguous ``(N, b)`` work buffers (views of two reused flat arrays)."""
+        size = self.N * b
+        if self._buffers is None or self._buffers[0].size < size:
+            n = self.N * self.block_size
+            self._buffers = (np.empty(n, self.dtype), np.empty(n, self.dtype))
+        return (
+            self._buffers[0][:size].reshape(self.N, b),
+            self._buffers[1][:size].reshape(self.N, b),
+        )
 
     def __call__(self, X: np.ndarray, *, with_gradient: bool = True):
         N, D = self.N, self.D
-        dt = self.dtype
         Z = self.embedding.embed(X)
         Z -= Z.mean(axis=0)  # distances are translation invariant; centring keeps GEMM accurate
         m = Z.shape[1]
         half_sq = 0.5 * np.einsum("ij,ij->i", Z, Z)
+        alpha = 1.0 if self.kernel == "gaussian" else 4.0  # -2 k' = alpha V
+        F = np.empty((N, D))
+        no_grad = np.zeros(N, dtype=bool)
+        HZ = np.zeros((N, m + 1))
+        HtZ = np.zeros((N, m + 1))
+        lists = self._neighbours(Z) if self.method in ("auto", "sparse") else None
+        if lists is None:
+            dense = [slice(a, min(N, a + self.block_size)) for a in range(0, N, self.block_size)]
+        else:
+            bad = self._sparse(lists, Z, F, HZ, HtZ, with_gradient)
+            dense = [bad[a : a + self.block_size] for a in range(0, bad.size, self.block_size)]
+        if dense:
+            self._dense(dense, Z, half_sq, F, no_grad, HZ, HtZ, with_gradient)
+        E = F - self.Yc
+        value = float(np.einsum("ij,ij->", E, E)) / N
+        if not with_gradient:
+            return value
+        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
+        return value, self.embedding.pull_back(gz, X)
+
+    # -- dense columns -----------------------------------------------------------------
+    def _dense(self, blocks, Z, half_sq, F, no_grad, HZ, HtZ, with_gradient) -> None:
+        """Columns of the dense computation, block by block (see the module docstring)."""
+        N, m, dt = self.N, Z.shape[1], self.dtype
         left = np.empty((N, m + 2), dt)
         right = np.empty((N, m + 2), dt)
         left[:, :m] = Z
@@ -258,50 +366,72 @@ class _Problem:
         right[:, :m] = Z
         right[:, m] = 1.0
         right[:, m + 1] = -half_sq
-        buf1, buf2 = self._buffers_()
-        np.matmul(left, right.T, out=buf1)  # buf1 = -d/2
-        flat1 = buf1.reshape(-1)
+        Z1 = np.empty((N, m + 1), dt)
+        Z1[:, :m] = Z
+        Z1[:, m] = 1.0
+        clamp = False
         if self.kernel == "gaussian":
             extent = Z.max(axis=0) - Z.min(axis=0)  # bounds every latent distance
-            if 0.5 * float(extent @ extent) > -_GAUSS_FLOOR[dt]:
+            clamp = 0.5 * float(extent @ extent) > -_GAUSS_FLOOR[dt]
+        for cols in blocks:
+            self._dense_columns(
+                cols, Z, half_sq, left, right, Z1, clamp, F, no_grad, HZ, HtZ, with_gradient
+            )
+
+    def _mask_in(self, cols, b: int) -> np.ndarray:
+        """Flat indices into an ``(N, b)`` block of columns ``cols`` of the masked entries."""
+        if isinstance(cols, slice):
+            lo, hi = np.searchsorted(self._mask_cols_c, [cols.start, cols.stop])
+            r, c = self._mask_rows_c[lo:hi], self._mask_cols_c[lo:hi] - cols.start
+        else:  # sorted column indices
+            sel = np.isin(self._mask_cols_c, cols)
+            r, c = self._mask_rows_c[sel], np.searchsorted(cols, self._mask_cols_c[sel])
+        return r * b + c
+
+    def _dense_columns(
+        self, cols, Z, half_sq, left, right, Z1, clamp, F, no_grad, HZ, HtZ, with_gradient
+    ) -> None:
+        D, dt = self.D, self.dtype
+        idx = np.arange(self.N)[cols] if isinstance(cols, slice) else cols
+        b = idx.size
+        buf1, buf2 = self._work(b)
+        np.matmul(left, right[cols].T, out=buf1)  # buf1 = -d/2
+        flat1 = buf1.reshape(-1)
+        masked = self._mask_in(cols, b)
+        if self.kernel == "gaussian":
+            if clamp:
                 np.maximum(buf1, _GAUSS_FLOOR[dt], out=buf1)
             np.exp(buf1, out=buf1)
-            flat1[self.mask_flat] = 0.0
+            flat1[masked] = 0.0
             W = V = buf1  # V: -2 k'(d) / alpha, here k' = -W/2 and alpha = 1
-            alpha = 1.0
         else:
             buf1 *= 2.0
             buf1 += 1.0
             np.maximum(buf1, 0.0, out=buf1)  # T = (1 - d)_+
-            flat1[self.mask_flat] = 0.0
+            flat1[masked] = 0.0
             np.multiply(buf1, buf1, out=buf2)
             W, V = buf2, buf1  # k' = -2 T, so -2 k' = 4 T
-            alpha = 4.0
-        U = (W.T @ self.Y1).astype(np.float64)  # (N, D + 1): [W^T Y, s]
+        U = (W.T @ self.Y1).astype(np.float64)  # (b, D + 1): [W^T Y, s]
         s = U[:, D].copy()
-        F = np.empty((N, D))
-        no_grad = self._fix_degenerate_columns(U, s, F, Z, half_sq, W)
-        good = ~no_grad
-        F[good] = U[good, :D] / s[good, None]
-        E = F - self.Yc
-        value = float(np.einsum("ij,ij->", E, E)) / N
+        Fb = np.empty((b, D))
+        ng = self._fix_degenerate_columns(U, s, Fb, Z, half_sq, W, idx)
+        good = ~ng
+        Fb[good] = U[good, :D] / s[good, None]
+        F[cols] = Fb
+        no_grad[cols] = ng
         if not with_gradient:
-            return value
-        c = np.einsum("ij,ij->i", E, F)
-        Et = np.empty((N, D + 1))
+            return
+        Eb = Fb - self.Yc[cols]
+        c = np.einsum("ij,ij->i", Eb, Fb)
+        Et = np.empty((b, D + 1))
         inv_s = np.where(good, 1.0 / np.where(good, s, 1.0), 0.0)
-        Et[:, :D] = E * inv_s[:, None]
+        Et[:, :D] = Eb * inv_s[:, None]
         Et[:, D] = -c * inv_s
         P = buf2
         np.matmul(self.Y1, Et.T.astype(dt), out=P)  # P_ij = (y_i - f_j) . e_j / s_j
         P *= V
-        Z1 = np.empty((N, m + 1), dt)
-        Z1[:, :m] = Z
-        Z1[:, m] = 1.0
-        HZ = (P @ Z1).astype(np.float64)
-        HtZ = (P.T @ Z1).astype(np.float64)
-        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
-        return value, self.embedding.pull_back(gz, X)
+        HZ += (P @ Z1[cols]).astype(np.float64)
+        HtZ[cols] += (P.T @ Z1).astype(np.float64)
 
     def _fix_degenerate_columns(
         self,
@@ -311,34 +441,117 @@ class _Problem:
         Z: np.ndarray,
         half_sq: np.ndarray,
         W: np.ndarray,
+        idx: np.ndarray,
     ) -> np.ndarray:
         """Handle columns whose kernel sum vanishes (or underflows); return a no-gradient mask.
 
+        ``U``, ``s``, ``F`` and the columns of ``W`` belong to the samples ``idx``.
         Gaussian: the column is recomputed exactly with a shifted exponent (softmax), so
         the value and gradient stay exact.  Quartic: no unmasked sample lies in the kernel
         support, the reconstruction is the nearest unmasked sample (the limit of Eq. (4)
         as the last neighbour leaves the support) and the term is locally constant.
         """
-        no_grad = np.zeros(self.N, dtype=bool)
+        no_grad = np.zeros(idx.size, dtype=bool)
         if self.kernel == "gaussian":
             bad = np.flatnonzero(s < math.exp(_GAUSS_FLOOR[self.dtype] + _GAUSS_MARGIN[self.dtype]))
         else:
             bad = np.flatnonzero(s <= 0.0)
-        for j in bad:
+        for k in bad:
+            j = idx[k]
             neg_half_d = Z @ Z[j] - half_sq - half_sq[j]
             neg_half_d[self._masked_rows_of(j)] = -np.inf
             if self.kernel == "gaussian":
                 w = np.exp(neg_half_d - neg_half_d.max())
-                W[:, j] = w
-                U[j] = w @ self.Y1.astype(np.float64)
-                s[j] = U[j, self.D]
+                W[:, k] = w
+                U[k] = w @ self.Y1_64
+                s[k] = U[k, self.D]
             else:
                 nearest = int(np.argmax(neg_half_d))
-                U[j, : self.D] = self.Yc[nearest]
-                s[j] = 1.0
-                F[j] = self.Yc[nearest]
-                no_grad[j] = True
+                U[k, : self.D] = self.Yc[nearest]
+                s[k] = 1.0
+                F[k] = self.Yc[nearest]
+                no_grad[k] = True
         return no_grad
+
+    # -- neighbour lists ---------------------------------------------------------------
+    def _neighbours(self, Z: np.ndarray) -> _NeighbourList | None:
+        """The current neighbour list, rebuilt when needed; None if dense is cheaper."""
+        N = self.N
+        if self.method == "auto" and N <= _DENSE_MAX_N:
+            return None
+        if self._lists is not None:
+            diff = Z - self._lists.Z
+            if np.einsum("ij,ij->i", diff, diff).max() <= (0.5 * _SKIN * self.radius) ** 2:
+                return self._lists
+        self._lists = None
+        r = (1.0 + _SKIN) * self.radius
+        tree = cKDTree(Z)
+        if self.method == "auto" and tree.count_neighbors(tree, r) > _SPARSE_MAX_FILL * N * N:
+            return None
+        pairs = tree.query_pairs(r, output_type="ndarray")
+        diag = np.arange(N)
+        i = np.concatenate([pairs[:, 0], pairs[:, 1], diag])
+        j = np.concatenate([pairs[:, 1], pairs[:, 0], diag])
+        del pairs
+        masked = (self.group[i] == self.group[j]) & (
+            np.abs(self.position[i] - self.position[j]) < self.leave_out
+        )
+        i, j = i[~masked], j[~masked]
+        order = np.argsort(i * N + j)
+        i, j = i[order], j[order]
+        indptr = np.zeros(N + 1, dtype=np.int64)
+        np.cumsum(np.bincount(i, minlength=N), out=indptr[1:])
+        self._lists = _NeighbourList(Z, indptr, j)
+        self.n_list_builds += 1
+        return self._lists
+
+    def _sparse(self, lists: _NeighbourList, Z, F, HZ, HtZ, with_gradient) -> np.ndarray:
+        """The columns the neighbour lists compute exactly; returns the others' indices."""
+        N, D = self.N, self.D
+        self.n_sparse_calls += 1
+        m = Z.shape[1]
+        Zt = np.ascontiguousarray(Z.T)
+        d = np.zeros(lists.nnz)
+        for a in range(m):  # squared distances, coordinate by coordinate
+            diff = Zt[a][lists.rows]
+            diff -= Zt[a][lists.indices]
+            diff *= diff
+            d += diff
+        if self.kernel == "gaussian":
+            d *= -0.5
+            W = V = np.exp(d, out=d)
+        else:
+            V = np.maximum(np.subtract(1.0, d, out=d), 0.0, out=d)  # T = (1 - d)_+
+            W = V * V
+        shape = (N, N)
+        Wm = csr_array((W, lists.indices, lists.indptr), shape=shape)  # symmetric
+        U = Wm @ self.Y1_64
+        s = U[:, D]
+        # Gaussian: the dropped mass is below eps relative; quartic: nothing is dropped.
+        floor = N * math.exp(-_GAUSS_CUTOFF) / _EPS if self.kernel == "gaussian" else 0.0
+        good = s >= floor if floor else s > 0.0
+        F[good] = U[good, :D] / s[good, None]
+        if with_gradient:
+            Fg = np.where(good[:, None], F, 0.0)
+            E = Fg - self.Yc
+            c = np.einsum("ij,ij->i", E, Fg)
+            inv_s = np.where(good, 1.0 / np.where(good, s, 1.0), 0.0)
+            Et = np.empty((N, D + 1))
+            Et[:, :D] = E * inv_s[:, None]
+            Et[:, D] = -c * inv_s
+            Z1 = np.empty((N, m + 1))
+            Z1[:, :m] = Z
+            Z1[:, m] = 1.0
+            # P_ij = y1_i . et_j on the pattern: sum_j V_ij P_ij z1_j = y1_i . (V (et x z1))_i
+            # and sum_i V_ij P_ij z1_i = et_j . (V^T (y1 x z1))_j, with V = V^T.
+            K = np.empty((N, 2, D + 1, m + 1))
+            np.multiply(Et[:, :, None], Z1[:, None, :], out=K[:, 0])
+            np.multiply(self.Y1_64[:, :, None], Z1[:, None, :], out=K[:, 1])
+            Vm = Wm if V is W else csr_array((V, lists.indices, lists.indptr), shape=shape)
+            G = (Vm @ K.reshape(N, -1)).reshape(N, 2, D + 1, m + 1)
+            HZ += np.einsum("nd,nda->na", self.Y1_64, G[:, 0])
+            HtZ += np.einsum("nd,nda->na", Et, G[:, 1])
+        return np.flatnonzero(~good)
 
 
 # ---------------------------------------------------------------------------------------
