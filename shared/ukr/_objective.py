@@ -35,10 +35,10 @@ them inside BLAS calls), with reusable work buffers:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.sparse import csr_array
 from scipy.spatial import cKDTree
 
 from ._validation import (
@@ -212,60 +212,61 @@ def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> Non
 # The fast evaluator
 # ---------------------------------------------------------------------------------------
 # Up to _DENSE_MAX_N samples the objective is computed as one N x N block, exactly as
-# before.  Above it (method "auto"), neighbour lists are used while they hold at most
-# _SPARSE_MAX_FILL N^2 entries, else the same dense computation in blocks of columns
-# with work buffers of at most _BLOCK_BYTES each.  Every path gives the dense result up to
+# before.  Above it (method "auto") the columns are grouped into tiles of nearby samples,
+# each computed against the rows that can reach it, while the tiles hold at most
+# _TILE_MAX_FILL N^2 entries; otherwise the dense computation runs in blocks of columns.
+# Work buffers hold at most _BLOCK_BYTES each.  Every path gives the dense result up to
 # rounding (see _Problem).
 _DENSE_MAX_N = 2048
 _BLOCK_BYTES = 32 * 2**20
 _MIN_BLOCK = 64
-_SPARSE_MAX_FILL = 0.1
-# Neighbour lists hold every Gaussian pair with d/2 <= 50 (the rest weigh below
-# exp(-50) ~ 2e-22) and every quartic pair in the support (d < 1).  A list is built at
-# (1 + _SKIN) times that radius and reused until some point has moved by more than
-# _SKIN / 2 radii since, so it always holds every pair within the radius (a Verlet list).
+_TILE_MAX_FILL = 0.5
+_TILE_MIN_OCCUPANCY = 32  # samples per grid cell (on average) before cells are enlarged
+# Tiles hold every Gaussian pair with d/2 <= 50 (the rest weigh below exp(-50) ~ 2e-22)
+# and every quartic pair in the support (d < 1).
 _GAUSS_CUTOFF = 50.0
-_SKIN = 0.2
 _EPS = 2.0**-52
 
 
-class _NeighbourList:
-    """Symmetric pattern of the pairs within the list radius, as CSR (diagonal included)."""
+@dataclass
+class _Evaluation:
+    """Arrays of one evaluation shared by its blocks of columns."""
 
-    def __init__(self, Z: np.ndarray, indptr: np.ndarray, indices: np.ndarray):
-        self.Z = Z.copy()  # the positions it was built at
-        self.indptr = indptr
-        self.indices = indices
-        self.rows = np.repeat(np.arange(Z.shape[0]), np.diff(indptr))
-
-    @property
-    def nnz(self) -> int:
-        return int(self.indices.size)
+    Z: np.ndarray
+    half_sq: np.ndarray
+    left: np.ndarray  # [z, -|z|^2/2, 1] in dtype
+    right: np.ndarray  # [z, 1, -|z|^2/2] in dtype
+    Z1: np.ndarray  # [z, 1] in dtype
+    clamp: bool
+    F: np.ndarray
+    no_grad: np.ndarray
+    HZ: np.ndarray
+    HtZ: np.ndarray
+    with_gradient: bool
 
 
 class _Problem:
     """Evaluate ``R(X)`` and ``dR/dX`` repeatedly for fixed data ``Y`` and settings.
 
-    ``method`` chooses how (all give the dense result up to rounding):
+    ``method`` chooses how; every method gives the dense result up to rounding:
 
     * ``"dense"``: one ``N x N`` block; two ``N x N`` work buffers of ``dtype``,
       allocated once and reused, so an L-BFGS run does not page-fault fresh memory on
       every call;
     * ``"blocked"``: the same computation one block of columns at a time, with work
-      buffers of ``N x block_size`` (default: at most 32 MB each); one pass per
+      buffers of ``N x block_size`` (default: at most 32 MB each); still one pass per
       evaluation, since column ``j`` of every ``N x N`` array depends only on column
-      ``j`` of the kernel matrix;
-    * ``"sparse"``: neighbour lists from :class:`scipy.spatial.cKDTree` in the embedded
-      coordinates (where periodic distances are Euclidean), ``O(nnz (D + m D))`` per
-      evaluation in sparse products.  The quartic kernel is exactly zero outside them;
-      the Gaussian drops weights below ``exp(-50)``, and every column whose kernel sum
-      is below ``N exp(-50) / eps`` (so that the dropped mass could exceed ``eps``
-      relative) is computed densely instead;
+      ``j`` of the kernel matrix and ``HZ``/``HtZ`` are sums over columns and rows;
+    * ``"tiles"``: the columns are grouped by a grid over the embedded coordinates
+      (where periodic distances are Euclidean); each group is computed like a block of
+      columns, but only against the rows a :class:`scipy.spatial.cKDTree` finds within
+      the kernel radius of it.  The quartic kernel is exactly zero beyond them; the
+      Gaussian drops weights below ``exp(-50)``, and every column whose kernel sum is
+      below ``N exp(-50) / eps`` (where the dropped mass could exceed ``eps`` relative)
+      is recomputed against all rows;
     * ``"auto"`` (default): ``"dense"`` up to ``N = 2048`` (bit for bit the computation
-      of earlier versions), above it ``"sparse"`` while the lists hold at most 10 % of
-      ``N^2`` entries, else ``"blocked"``.
-
-    The neighbour lists are computed in float64 whatever ``dtype``.
+      of earlier versions), above it ``"tiles"`` while the tiles hold at most half of
+      the ``N^2`` entries, else ``"blocked"``.
     """
 
     def __init__(
@@ -279,6 +280,7 @@ class _Problem:
         dtype: Any = np.float64,
         method: str = "auto",
         block_size: int | None = None,
+        cell_size: float | None = None,
     ):
         self.N, self.D = Y.shape
         self.kernel = kernel
@@ -289,14 +291,12 @@ class _Problem:
         self.Yc = Y - Y.mean(axis=0)
         self.Y1_64 = np.hstack([self.Yc, np.ones((self.N, 1))])
         self.Y1 = self.Y1_64.astype(self.dtype)
-        sequences = _Sequences(sequence_ids, self.N)
-        rows, cols = sequences.masked_pairs(leave_out)
+        rows, cols = _Sequences(sequence_ids, self.N).masked_pairs(leave_out)
         _check_mask_leaves_partners(rows, self.N, leave_out)
         self.mask_rows, self.mask_cols = rows, cols
         by_col = np.argsort(cols, kind="stable")
-        self._mask_rows_c, self._mask_cols_c = rows[by_col], cols[by_col]
-        self.group = sequences.group
-        self.position = sequences.positions()
+        self._mask_rows_c = rows[by_col]
+        self._mask_ptr = np.searchsorted(cols[by_col], np.arange(self.N + 1))
         if block_size is None:
             if method == "dense" or (method == "auto" and self.N <= _DENSE_MAX_N):
                 block_size = self.N
@@ -305,59 +305,37 @@ class _Problem:
         self.block_size = int(min(self.N, block_size))
         self._buffers: tuple[np.ndarray, np.ndarray] | None = None
         self.radius = 1.0 if kernel == "quartic" else math.sqrt(2.0 * _GAUSS_CUTOFF)
-        self._lists: _NeighbourList | None = None
-        self.n_list_builds = 0  # statistics, for the benchmark
-        self.n_sparse_calls = 0
+        self.cell_size = cell_size
+        self._loc = np.full(self.N, -1, dtype=np.intp)
+        # Tiles drop (Gaussian) weights below exp(-50): a column whose kernel sum is below
+        # this is recomputed against all rows.
+        self._tile_floor = self.N * math.exp(-_GAUSS_CUTOFF) / _EPS if kernel == "gaussian" else 0
+        self.last_method = ""  # what the last call used, and its share of N^2 (benchmark)
+        self.last_fill = 1.0
 
     def set_embedding(self, embedding: _Embedding) -> None:
         self.embedding = embedding
-        self._lists = None
 
     def _masked_rows_of(self, j: int) -> np.ndarray:
-        lo, hi = np.searchsorted(self._mask_cols_c, [j, j + 1])
-        return self._mask_rows_c[lo:hi]
+        return self._mask_rows_c[self._mask_ptr[j] : self._mask_ptr[j + 1]]
 
-    def _work(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """Two C-contiguous ``(N, b)`` work buffers (views of two reused flat arrays)."""
-        size = self.N * b
+    def _work(self, nr: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Two C-contiguous ``(nr, b)`` work buffers (views of two reused flat arrays)."""
+        size = nr * b
         if self._buffers is None or self._buffers[0].size < size:
-            n = self.N * self.block_size
+            n = max(size, self.N * self.block_size)
             self._buffers = (np.empty(n, self.dtype), np.empty(n, self.dtype))
         return (
-            self._buffers[0][:size].reshape(self.N, b),
-            self._buffers[1][:size].reshape(self.N, b),
+            self._buffers[0][:size].reshape(nr, b),
+            self._buffers[1][:size].reshape(nr, b),
         )
 
     def __call__(self, X: np.ndarray, *, with_gradient: bool = True):
-        N, D = self.N, self.D
+        N, D, dt = self.N, self.D, self.dtype
         Z = self.embedding.embed(X)
         Z -= Z.mean(axis=0)  # distances are translation invariant; centring keeps GEMM accurate
         m = Z.shape[1]
         half_sq = 0.5 * np.einsum("ij,ij->i", Z, Z)
-        alpha = 1.0 if self.kernel == "gaussian" else 4.0  # -2 k' = alpha V
-        F = np.empty((N, D))
-        no_grad = np.zeros(N, dtype=bool)
-        HZ = np.zeros((N, m + 1))
-        HtZ = np.zeros((N, m + 1))
-        lists = self._neighbours(Z) if self.method in ("auto", "sparse") else None
-        if lists is None:
-            dense = [slice(a, min(N, a + self.block_size)) for a in range(0, N, self.block_size)]
-        else:
-            bad = self._sparse(lists, Z, F, HZ, HtZ, with_gradient)
-            dense = [bad[a : a + self.block_size] for a in range(0, bad.size, self.block_size)]
-        if dense:
-            self._dense(dense, Z, half_sq, F, no_grad, HZ, HtZ, with_gradient)
-        E = F - self.Yc
-        value = float(np.einsum("ij,ij->", E, E)) / N
-        if not with_gradient:
-            return value
-        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
-        return value, self.embedding.pull_back(gz, X)
-
-    # -- dense columns -----------------------------------------------------------------
-    def _dense(self, blocks, Z, half_sq, F, no_grad, HZ, HtZ, with_gradient) -> None:
-        """Columns of the dense computation, block by block (see the module docstring)."""
-        N, m, dt = self.N, Z.shape[1], self.dtype
         left = np.empty((N, m + 2), dt)
         right = np.empty((N, m + 2), dt)
         left[:, :m] = Z
@@ -373,33 +351,82 @@ class _Problem:
         if self.kernel == "gaussian":
             extent = Z.max(axis=0) - Z.min(axis=0)  # bounds every latent distance
             clamp = 0.5 * float(extent @ extent) > -_GAUSS_FLOOR[dt]
-        for cols in blocks:
-            self._dense_columns(
-                cols, Z, half_sq, left, right, Z1, clamp, F, no_grad, HZ, HtZ, with_gradient
-            )
+        ev = _Evaluation(
+            Z=Z,
+            half_sq=half_sq,
+            left=left,
+            right=right,
+            Z1=Z1,
+            clamp=clamp,
+            F=np.empty((N, D)),
+            no_grad=np.zeros(N, dtype=bool),
+            HZ=np.zeros((N, m + 1)),
+            HtZ=np.zeros((N, m + 1)),
+            with_gradient=with_gradient,
+        )
+        tiles = self._tiles(Z) if self.method in ("auto", "tiles") else None
+        B = self.block_size
+        if tiles is None:
+            self.last_method, self.last_fill = "dense" if B == N else "blocked", 1.0
+            for a in range(0, N, B):
+                self._columns(ev, slice(a, min(N, a + B)))
+        else:
+            self.last_method = "tiles"
+            skipped = [self._columns(ev, cols, rows) for cols, rows in tiles]
+            bad = np.sort(np.concatenate(skipped))
+            for a in range(0, bad.size, B):
+                self._columns(ev, bad[a : a + B])
+        E = ev.F - self.Yc
+        value = float(np.einsum("ij,ij->", E, E)) / N
+        if not with_gradient:
+            return value
+        alpha = 1.0 if self.kernel == "gaussian" else 4.0  # -2 k' = alpha V
+        HZ, HtZ = ev.HZ, ev.HtZ
+        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
+        return value, self.embedding.pull_back(gz, X)
 
-    def _mask_in(self, cols, b: int) -> np.ndarray:
-        """Flat indices into an ``(N, b)`` block of columns ``cols`` of the masked entries."""
+    # -- blocks of columns -----------------------------------------------------------------
+    def _mask_in(self, cols, b: int, rows: np.ndarray | None) -> np.ndarray:
+        """Flat indices, in the ``(rows, b)`` block of columns ``cols``, of masked entries."""
         if isinstance(cols, slice):
-            lo, hi = np.searchsorted(self._mask_cols_c, [cols.start, cols.stop])
-            r, c = self._mask_rows_c[lo:hi], self._mask_cols_c[lo:hi] - cols.start
-        else:  # sorted column indices
-            sel = np.isin(self._mask_cols_c, cols)
-            r, c = self._mask_rows_c[sel], np.searchsorted(cols, self._mask_cols_c[sel])
+            lo, hi = self._mask_ptr[cols.start], self._mask_ptr[cols.stop]
+            r = self._mask_rows_c[lo:hi]
+            c = np.repeat(np.arange(b), np.diff(self._mask_ptr[cols.start : cols.stop + 1]))
+        else:  # the masked rows of each column, concatenated
+            start = self._mask_ptr[cols]
+            lengths = self._mask_ptr[cols + 1] - start
+            c = np.repeat(np.arange(b), lengths)
+            first = np.cumsum(lengths) - lengths
+            r = self._mask_rows_c[np.arange(c.size) - first[c] + start[c]]
+        if rows is not None:  # rows -> positions within rows, dropping the others
+            r = self._loc[r]
+            keep = r >= 0
+            r, c = r[keep], c[keep]
         return r * b + c
 
-    def _dense_columns(
-        self, cols, Z, half_sq, left, right, Z1, clamp, F, no_grad, HZ, HtZ, with_gradient
-    ) -> None:
+    def _columns(self, ev: _Evaluation, cols, rows: np.ndarray | None = None) -> np.ndarray:
+        """Columns ``cols`` (a slice or sorted indices) against all rows or ``rows``.
+
+        Sets their reconstructions and adds their terms to ``HZ`` / ``HtZ``.  Against a
+        subset of rows, columns whose kernel sum is below the tile floor are left out and
+        returned (to be recomputed against all rows); otherwise nothing is returned.
+        """
         D, dt = self.D, self.dtype
         idx = np.arange(self.N)[cols] if isinstance(cols, slice) else cols
         b = idx.size
-        buf1, buf2 = self._work(b)
-        np.matmul(left, right[cols].T, out=buf1)  # buf1 = -d/2
+        if rows is None:
+            nr, left, Y1, Z1r = self.N, ev.left, self.Y1, ev.Z1
+        else:
+            nr, left, Y1, Z1r = rows.size, ev.left[rows], self.Y1[rows], ev.Z1[rows]
+            self._loc[rows] = np.arange(nr)
+        buf1, buf2 = self._work(nr, b)
+        np.matmul(left, ev.right[cols].T, out=buf1)  # buf1 = -d/2
         flat1 = buf1.reshape(-1)
-        masked = self._mask_in(cols, b)
+        masked = self._mask_in(cols, b, rows)
+        if rows is not None:
+            self._loc[rows] = -1
         if self.kernel == "gaussian":
-            if clamp:
+            if ev.clamp:
                 np.maximum(buf1, _GAUSS_FLOOR[dt], out=buf1)
             np.exp(buf1, out=buf1)
             flat1[masked] = 0.0
@@ -411,16 +438,24 @@ class _Problem:
             flat1[masked] = 0.0
             np.multiply(buf1, buf1, out=buf2)
             W, V = buf2, buf1  # k' = -2 T, so -2 k' = 4 T
-        U = (W.T @ self.Y1).astype(np.float64)  # (b, D + 1): [W^T Y, s]
+        U = (W.T @ Y1).astype(np.float64)  # (b, D + 1): [W^T Y, s]
         s = U[:, D].copy()
         Fb = np.empty((b, D))
-        ng = self._fix_degenerate_columns(U, s, Fb, Z, half_sq, W, idx)
-        good = ~ng
-        Fb[good] = U[good, :D] / s[good, None]
-        F[cols] = Fb
-        no_grad[cols] = ng
-        if not with_gradient:
-            return
+        skipped = np.empty(0, dtype=np.intp)
+        if rows is None:
+            ng = self._fix_degenerate_columns(U, s, Fb, ev.Z, ev.half_sq, W, idx)
+            good = ~ng
+            Fb[good] = U[good, :D] / s[good, None]
+            ev.F[cols] = Fb
+            ev.no_grad[cols] = ng
+        else:
+            good = s >= self._tile_floor if self._tile_floor else s > 0.0
+            skipped = idx[~good]
+            Fb[good] = U[good, :D] / s[good, None]
+            Fb[~good] = 0.0
+            ev.F[idx[good]] = Fb[good]
+        if not ev.with_gradient:
+            return skipped
         Eb = Fb - self.Yc[cols]
         c = np.einsum("ij,ij->i", Eb, Fb)
         Et = np.empty((b, D + 1))
@@ -428,10 +463,14 @@ class _Problem:
         Et[:, :D] = Eb * inv_s[:, None]
         Et[:, D] = -c * inv_s
         P = buf2
-        np.matmul(self.Y1, Et.T.astype(dt), out=P)  # P_ij = (y_i - f_j) . e_j / s_j
+        np.matmul(Y1, Et.T.astype(dt), out=P)  # P_ij = (y_i - f_j) . e_j / s_j
         P *= V
-        HZ += (P @ Z1[cols]).astype(np.float64)
-        HtZ[cols] += (P.T @ Z1).astype(np.float64)
+        if rows is None:
+            ev.HZ += (P @ ev.Z1[cols]).astype(np.float64)
+        else:
+            ev.HZ[rows] += (P @ ev.Z1[cols]).astype(np.float64)
+        ev.HtZ[cols] += (P.T @ Z1r).astype(np.float64)
+        return skipped
 
     def _fix_degenerate_columns(
         self,
@@ -473,85 +512,52 @@ class _Problem:
                 no_grad[k] = True
         return no_grad
 
-    # -- neighbour lists ---------------------------------------------------------------
-    def _neighbours(self, Z: np.ndarray) -> _NeighbourList | None:
-        """The current neighbour list, rebuilt when needed; None if dense is cheaper."""
+    # -- tiles -------------------------------------------------------------------------------
+    def _tiles(self, Z: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """Groups of nearby columns and the rows within reach; None if dense is cheaper.
+
+        A grid over ``Z`` (cells of half the kernel radius, enlarged until they hold
+        ``_TILE_MIN_OCCUPANCY`` samples on average) groups the columns; the rows of a
+        group are those within ``radius + spread`` of its centre, ``spread`` being its
+        farthest member from the centre, so they include every row within ``radius`` of
+        any member.
+        """
         N = self.N
         if self.method == "auto" and N <= _DENSE_MAX_N:
             return None
-        if self._lists is not None:
-            diff = Z - self._lists.Z
-            if np.einsum("ij,ij->i", diff, diff).max() <= (0.5 * _SKIN * self.radius) ** 2:
-                return self._lists
-        self._lists = None
-        r = (1.0 + _SKIN) * self.radius
-        tree = cKDTree(Z)
-        if self.method == "auto" and tree.count_neighbors(tree, r) > _SPARSE_MAX_FILL * N * N:
-            return None
-        pairs = tree.query_pairs(r, output_type="ndarray")
-        diag = np.arange(N)
-        i = np.concatenate([pairs[:, 0], pairs[:, 1], diag])
-        j = np.concatenate([pairs[:, 1], pairs[:, 0], diag])
-        del pairs
-        masked = (self.group[i] == self.group[j]) & (
-            np.abs(self.position[i] - self.position[j]) < self.leave_out
+        lo = Z.min(axis=0)
+        g = self.cell_size or 0.5 * self.radius
+        for _ in range(8):
+            cell = np.floor((Z - lo) / g).astype(np.int64)
+            dims = cell.max(axis=0) + 1
+            if float(np.prod(dims.astype(np.float64))) > 2.0**62:
+                g *= 2.0
+                continue
+            key = np.ravel_multi_index(tuple(cell.T), tuple(dims))
+            _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+            if self.cell_size or _TILE_MIN_OCCUPANCY * counts.size <= N:
+                break
+            g *= math.sqrt(_TILE_MIN_OCCUPANCY * counts.size / N)
+        order = np.argsort(inverse, kind="stable")
+        starts = np.cumsum(counts) - counts
+        Zs = Z[order]
+        centre = 0.5 * (
+            np.minimum.reduceat(Zs, starts, axis=0) + np.maximum.reduceat(Zs, starts, axis=0)
         )
-        i, j = i[~masked], j[~masked]
-        order = np.argsort(i * N + j)
-        i, j = i[order], j[order]
-        indptr = np.zeros(N + 1, dtype=np.int64)
-        np.cumsum(np.bincount(i, minlength=N), out=indptr[1:])
-        self._lists = _NeighbourList(Z, indptr, j)
-        self.n_list_builds += 1
-        return self._lists
-
-    def _sparse(self, lists: _NeighbourList, Z, F, HZ, HtZ, with_gradient) -> np.ndarray:
-        """The columns the neighbour lists compute exactly; returns the others' indices."""
-        N, D = self.N, self.D
-        self.n_sparse_calls += 1
-        m = Z.shape[1]
-        Zt = np.ascontiguousarray(Z.T)
-        d = np.zeros(lists.nnz)
-        for a in range(m):  # squared distances, coordinate by coordinate
-            diff = Zt[a][lists.rows]
-            diff -= Zt[a][lists.indices]
-            diff *= diff
-            d += diff
-        if self.kernel == "gaussian":
-            d *= -0.5
-            W = V = np.exp(d, out=d)
-        else:
-            V = np.maximum(np.subtract(1.0, d, out=d), 0.0, out=d)  # T = (1 - d)_+
-            W = V * V
-        shape = (N, N)
-        Wm = csr_array((W, lists.indices, lists.indptr), shape=shape)  # symmetric
-        U = Wm @ self.Y1_64
-        s = U[:, D]
-        # Gaussian: the dropped mass is below eps relative; quartic: nothing is dropped.
-        floor = N * math.exp(-_GAUSS_CUTOFF) / _EPS if self.kernel == "gaussian" else 0.0
-        good = s >= floor if floor else s > 0.0
-        F[good] = U[good, :D] / s[good, None]
-        if with_gradient:
-            Fg = np.where(good[:, None], F, 0.0)
-            E = Fg - self.Yc
-            c = np.einsum("ij,ij->i", E, Fg)
-            inv_s = np.where(good, 1.0 / np.where(good, s, 1.0), 0.0)
-            Et = np.empty((N, D + 1))
-            Et[:, :D] = E * inv_s[:, None]
-            Et[:, D] = -c * inv_s
-            Z1 = np.empty((N, m + 1))
-            Z1[:, :m] = Z
-            Z1[:, m] = 1.0
-            # P_ij = y1_i . et_j on the pattern: sum_j V_ij P_ij z1_j = y1_i . (V (et x z1))_i
-            # and sum_i V_ij P_ij z1_i = et_j . (V^T (y1 x z1))_j, with V = V^T.
-            K = np.empty((N, 2, D + 1, m + 1))
-            np.multiply(Et[:, :, None], Z1[:, None, :], out=K[:, 0])
-            np.multiply(self.Y1_64[:, :, None], Z1[:, None, :], out=K[:, 1])
-            Vm = Wm if V is W else csr_array((V, lists.indices, lists.indptr), shape=shape)
-            G = (Vm @ K.reshape(N, -1)).reshape(N, 2, D + 1, m + 1)
-            HZ += np.einsum("nd,nda->na", self.Y1_64, G[:, 0])
-            HtZ += np.einsum("nd,nda->na", Et, G[:, 1])
-        return np.flatnonzero(~good)
+        off = Zs - np.repeat(centre, counts, axis=0)
+        spread = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), starts))
+        near = cKDTree(Z).query_ball_point(centre, self.radius + spread, return_sorted=True)
+        sizes = np.fromiter((len(n) for n in near), dtype=np.int64, count=len(near))
+        self.last_fill = float(sizes @ counts) / (float(N) * N)
+        if self.method == "auto" and self.last_fill > _TILE_MAX_FILL:
+            return None
+        tiles = []
+        for k, members in enumerate(np.split(order, starts[1:])):
+            rows = np.asarray(near[k], dtype=np.intp)
+            cols = np.sort(members)
+            chunk = max(1, _BLOCK_BYTES // (rows.size * self.dtype.itemsize))
+            tiles += [(cols[a : a + chunk], rows) for a in range(0, cols.size, chunk)]
+        return tiles
 
 
 # ---------------------------------------------------------------------------------------
