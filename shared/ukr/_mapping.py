@@ -16,7 +16,7 @@ import numpy as np
 from ._objective import _GAUSS_FLOOR, _GAUSS_MARGIN, _Embedding, wrap_periodic
 
 _F64 = np.dtype(np.float64)
-_CHUNK = 256  # query rows per block of predict(): bounds the (chunk, N) temporaries
+_CHUNK = 256  # query rows per block of predict() and project(): bounds (chunk, N) arrays
 _PROJ_MAX_ITER = 50
 _PROJ_FTOL = 1e-10  # relative decrease of the squared residual
 _PROJ_XTOL = 1e-6  # step size, in kernel widths (1 on regular dims, w T on periodic ones)
@@ -295,7 +295,16 @@ class _Mapping:
         if yc.shape[0] == 1:
             x, residual = self._project_one(yc[0])
             return x[None, :], np.array([residual])
-        return self._project_batch(yc)
+        if yc.shape[0] <= _CHUNK:
+            return self._project_batch(yc)
+        # Postures are projected independently: blocks of _CHUNK bound the (chunk, N)
+        # temporaries of the kernel rows whatever the batch size.
+        x = np.empty((yc.shape[0], self.q))
+        residual = np.empty(yc.shape[0])
+        for start in range(0, yc.shape[0], _CHUNK):
+            block = slice(start, start + _CHUNK)
+            x[block], residual[block] = self._project_batch(yc[block])
+        return x, residual
 
     def _start(self, yc: np.ndarray) -> np.ndarray:
         """Latent positions of the best training reconstructions of ``yc (n, D)``."""

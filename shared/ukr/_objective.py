@@ -221,7 +221,8 @@ _DENSE_MAX_N = 2048
 _BLOCK_BYTES = 32 * 2**20
 _MIN_BLOCK = 64
 _TILE_MAX_FILL = 0.5
-_TILE_MIN_OCCUPANCY = 32  # samples per grid cell (on average) before cells are enlarged
+_TILE_CELL = 0.5  # grid cells of half the kernel radius ...
+_TILE_MIN_OCCUPANCY = 32  # ... samples per grid cell (on average) before cells are enlarged
 # Tiles hold every Gaussian pair with d/2 <= 50 (the rest weigh below exp(-50) ~ 2e-22)
 # and every quartic pair in the support (d < 1).
 _GAUSS_CUTOFF = 50.0
@@ -526,7 +527,7 @@ class _Problem:
         if self.method == "auto" and N <= _DENSE_MAX_N:
             return None
         lo = Z.min(axis=0)
-        g = self.cell_size or 0.5 * self.radius
+        g = self.cell_size or _TILE_CELL * self.radius
         for _ in range(8):
             cell = np.floor((Z - lo) / g).astype(np.int64)
             dims = cell.max(axis=0) + 1
