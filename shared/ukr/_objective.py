@@ -30,6 +30,13 @@ them inside BLAS calls), with reusable work buffers:
 5. ``[Y, 1] [E, -c]^T / s`` (one GEMM) gives ``(y_i - f_j) . e_j / s_j`` for all pairs;
 6. its product with ``W`` (Gaussian) or ``(1 - d)_+`` (quartic);
 7. two thin GEMMs against ``[Z, 1]`` give the gradient.
+
+Column ``j`` of every ``N x N`` array depends only on column ``j`` of the kernel matrix,
+so the same steps run one block of columns at a time in one pass.  Up to N = 1024 there
+is one block (the computation above, bit for bit); above it the blocks are groups of
+nearby samples (tiles), each against only the rows within the kernel's reach, found by a
+:class:`scipy.spatial.cKDTree` (see :class:`_Problem`), or plain column blocks where the
+latent points are too close together for tiles to pay.
 """
 
 from __future__ import annotations
@@ -217,7 +224,7 @@ def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> Non
 # _TILE_MAX_FILL N^2 entries; otherwise the dense computation runs in blocks of columns.
 # Work buffers hold at most _BLOCK_BYTES each.  Every path gives the dense result up to
 # rounding (see _Problem).
-_DENSE_MAX_N = 2048
+_DENSE_MAX_N = 1024
 _BLOCK_BYTES = 32 * 2**20
 _MIN_BLOCK = 64
 _TILE_MAX_FILL = 0.5
@@ -265,7 +272,7 @@ class _Problem:
       Gaussian drops weights below ``exp(-50)``, and every column whose kernel sum is
       below ``N exp(-50) / eps`` (where the dropped mass could exceed ``eps`` relative)
       is recomputed against all rows;
-    * ``"auto"`` (default): ``"dense"`` up to ``N = 2048`` (bit for bit the computation
+    * ``"auto"`` (default): ``"dense"`` up to ``N = 1024`` (bit for bit the computation
       of earlier versions), above it ``"tiles"`` while the tiles hold at most half of
       the ``N^2`` entries, else ``"blocked"``.
     """
@@ -598,7 +605,11 @@ def objective(
 
     Computes ``R(X) = (1/N) sum_m ||y_m - f_m(x_m; X)||^2`` (Eq. (3) of Steffen et al.,
     IROS 2008, with the leave-K-out estimator ``f_m`` of their Eq. (4)) and ``dR/dX`` in
-    matrix form, in ``O(N^2 (q + D))`` time and ``O(N^2)`` memory.  The kernel bandwidth
+    matrix form: ``O(N^2 (q + D))`` time and ``O(N^2)`` memory up to ``N = 1024``; above,
+    in blocks of columns (at most 32 MB per work buffer), and, where the latent points
+    are spread beyond the kernel's reach, only against the rows within it (exact for
+    the quartic kernel, Gaussian weights below ``exp(-50)`` dropped with a per-column
+    guarantee of at most ``eps`` relative).  The kernel bandwidth
     is fixed at 1: scaling ``X`` is the same as changing the bandwidth.
 
     Parameters

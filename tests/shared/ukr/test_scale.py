@@ -166,6 +166,7 @@ def _cv_error(model, data):
 def test_fit_through_scale_paths_equals_dense(data, name, monkeypatch):
     params = CONFIGS[name]
     dense = _fit(data, params)
+    dense_max_n = objective_module._DENSE_MAX_N
     monkeypatch.setattr(objective_module, "_DENSE_MAX_N", 10)  # fit runs tiles / blocks
     monkeypatch.setattr(objective_module, "_BLOCK_BYTES", 200 * 8 * 16)  # 16 columns
     monkeypatch.setattr(objective_module, "_MIN_BLOCK", 1)
@@ -181,7 +182,7 @@ def test_fit_through_scale_paths_equals_dense(data, name, monkeypatch):
     assert scaled.objective_ == pytest.approx(dense.objective_, rel=1e-7)
     assert scaled.cv_error_ == pytest.approx(dense.cv_error_, rel=1e-7)
     # At the same latents: the same error to rounding.
-    monkeypatch.setattr(objective_module, "_DENSE_MAX_N", 2048)
+    monkeypatch.setattr(objective_module, "_DENSE_MAX_N", dense_max_n)
     assert at_scaled == pytest.approx(scaled.cv_error_, rel=1e-12)
     assert at_scaled == pytest.approx(_cv_error(scaled, data), rel=1e-12)
 
