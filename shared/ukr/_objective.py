@@ -197,14 +197,6 @@ class _Sequences:
             return empty, empty
         return np.concatenate(rows), np.concatenate(cols)
 
-    def positions(self) -> np.ndarray:
-        """Position of every row within its sequence (order of appearance)."""
-        g = self.group_sorted
-        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
-        pos = np.empty(self.n, dtype=np.int64)
-        pos[self.order] = np.arange(self.n) - starts[g]
-        return pos
-
 
 def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> None:
     counts = np.bincount(rows, minlength=n)
@@ -301,7 +293,6 @@ class _Problem:
         self.Y1 = self.Y1_64.astype(self.dtype)
         rows, cols = _Sequences(sequence_ids, self.N).masked_pairs(leave_out)
         _check_mask_leaves_partners(rows, self.N, leave_out)
-        self.mask_rows, self.mask_cols = rows, cols
         by_col = np.argsort(cols, kind="stable")
         self._mask_rows_c = rows[by_col]
         self._mask_ptr = np.searchsorted(cols[by_col], np.arange(self.N + 1))
