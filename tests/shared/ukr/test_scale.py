@@ -68,8 +68,8 @@ def test_blocks_and_tiles_equal_dense(rng, kernel, leave_out, periodic, spread):
         assert v == pytest.approx(v0, rel=1e-12)
         np.testing.assert_allclose(g, g0, rtol=1e-9, atol=1e-12 * scale)
         assert problem(X, with_gradient=False) == pytest.approx(v0, rel=1e-12)
-    if spread > 1.0 and kernel == "quartic":
-        assert problem.last_fill < 0.5  # the tiles left most of the N^2 entries out
+    if spread > 1.0:  # the tiles left entries out: some (Gaussian), most (quartic)
+        assert problem.last_fill < (0.9 if kernel == "gaussian" else 0.1)
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
@@ -86,7 +86,8 @@ def test_tiles_recompute_isolated_columns_against_all_rows(rng, kernel):
     """Samples out of every kernel's reach: the Gaussian column below the tile floor is
     recomputed exactly; the quartic one falls back to the nearest sample, as dense does."""
     X, Y, s = _spread_problem(rng, spread=3.0)
-    X[:3] += np.array([[40.0, 0.0], [0.0, 45.0], [-50.0, -50.0]])
+    X[:3] += np.array([[40.0, 0.0], [0.0, 45.0], [-50.0, -50.0]])  # degenerate in dense too
+    X[3] += np.array([-12.0, -12.0])  # ~16 from the rest: weights ~exp(-128), beyond tiles
     dense = _problem(Y, s, kernel, 1, {}, "dense")
     tiles = _problem(Y, s, kernel, 1, {}, "tiles", block_size=6, cell_size=0.5)
     v0, g0 = dense(X)
