@@ -142,7 +142,11 @@ def table(results: list[dict]) -> str:
                 tail = (
                     f" (N >= 5000: {_slope([r['n'] for r in big], [r['fit_s'] for r in big]):.2f})"
                 )
-            notes.append(f"growth exponent ({kernel}): fit time ~ N^{_slope(ns, ts):.2f}{tail}")
+            cpu = _slope(ns, [r["cpu_s"] for r in ok])
+            notes.append(
+                f"growth exponent ({kernel}): fit time ~ N^{_slope(ns, ts):.2f}{tail}; "
+                f"CPU time ~ N^{cpu:.2f} (less disturbed by other processes)"
+            )
         goal = [r for r in ok if r["n"] == GOAL_N]
         if goal:
             r = goal[0]
