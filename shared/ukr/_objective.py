@@ -30,14 +30,23 @@ them inside BLAS calls), with reusable work buffers:
 5. ``[Y, 1] [E, -c]^T / s`` (one GEMM) gives ``(y_i - f_j) . e_j / s_j`` for all pairs;
 6. its product with ``W`` (Gaussian) or ``(1 - d)_+`` (quartic);
 7. two thin GEMMs against ``[Z, 1]`` give the gradient.
+
+Column ``j`` of every ``N x N`` array depends only on column ``j`` of the kernel matrix,
+so the same steps run one block of columns at a time in one pass.  Up to N = 1024 there
+is one block (the computation above, bit for bit); above it the blocks are groups of
+nearby samples (tiles), each against only the rows within the kernel's reach, found by a
+:class:`scipy.spatial.cKDTree` (see :class:`_Problem`), or plain column blocks where the
+latent points are too close together for tiles to pay.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ._validation import (
     DTYPE,
@@ -201,11 +210,63 @@ def _check_mask_leaves_partners(rows: np.ndarray, n: int, leave_out: int) -> Non
 # ---------------------------------------------------------------------------------------
 # The fast evaluator
 # ---------------------------------------------------------------------------------------
+# Up to _DENSE_MAX_N samples the objective is computed as one N x N block, exactly as
+# before.  Above it (method "auto") the columns are grouped into tiles of nearby samples,
+# each computed against the rows that can reach it, while the tiles hold at most
+# _TILE_MAX_FILL N^2 entries; otherwise the dense computation runs in blocks of columns.
+# Work buffers hold at most _BLOCK_BYTES each.  Every path gives the dense result up to
+# rounding (see _Problem).
+_DENSE_MAX_N = 1024
+_BLOCK_BYTES = 32 * 2**20
+_MIN_BLOCK = 64
+_TILE_MAX_FILL = 0.5
+_TILE_CELL = 0.5  # grid cells of half the kernel radius ...
+_TILE_MIN_OCCUPANCY = 32  # ... samples per grid cell (on average) before cells are enlarged
+# Tiles hold every Gaussian pair with d/2 <= 50 (the rest weigh below exp(-50) ~ 2e-22)
+# and every quartic pair in the support (d < 1).
+_GAUSS_CUTOFF = 50.0
+_EPS = 2.0**-52
+
+
+@dataclass
+class _Evaluation:
+    """Arrays of one evaluation shared by its blocks of columns."""
+
+    Z: np.ndarray
+    half_sq: np.ndarray
+    left: np.ndarray  # [z, -|z|^2/2, 1] in dtype
+    right: np.ndarray  # [z, 1, -|z|^2/2] in dtype
+    Z1: np.ndarray  # [z, 1] in dtype
+    clamp: bool
+    F: np.ndarray
+    no_grad: np.ndarray
+    HZ: np.ndarray
+    HtZ: np.ndarray
+    with_gradient: bool
+
+
 class _Problem:
     """Evaluate ``R(X)`` and ``dR/dX`` repeatedly for fixed data ``Y`` and settings.
 
-    Work buffers (two ``N x N`` arrays of ``dtype``) are allocated once and reused, so an
-    L-BFGS run does not page-fault fresh memory on every call.
+    ``method`` chooses how; every method gives the dense result up to rounding:
+
+    * ``"dense"``: one ``N x N`` block; two ``N x N`` work buffers of ``dtype``,
+      allocated once and reused, so an L-BFGS run does not page-fault fresh memory on
+      every call;
+    * ``"blocked"``: the same computation one block of columns at a time, with work
+      buffers of ``N x block_size`` (default: at most 32 MB each); still one pass per
+      evaluation, since column ``j`` of every ``N x N`` array depends only on column
+      ``j`` of the kernel matrix and ``HZ``/``HtZ`` are sums over columns and rows;
+    * ``"tiles"``: the columns are grouped by a grid over the embedded coordinates
+      (where periodic distances are Euclidean); each group is computed like a block of
+      columns, but only against the rows a :class:`scipy.spatial.cKDTree` finds within
+      the kernel radius of it.  The quartic kernel is exactly zero beyond them; the
+      Gaussian drops weights below ``exp(-50)``, and every column whose kernel sum is
+      below ``N exp(-50) / eps`` (where the dropped mass could exceed ``eps`` relative)
+      is recomputed against all rows;
+    * ``"auto"`` (default): ``"dense"`` up to ``N = 1024`` (bit for bit the computation
+      of earlier versions), above it ``"tiles"`` while the tiles hold at most half of
+      the ``N^2`` entries, else ``"blocked"``.
     """
 
     def __init__(
@@ -217,35 +278,59 @@ class _Problem:
         sequence_ids: np.ndarray | None,
         embedding: _Embedding,
         dtype: Any = np.float64,
+        method: str = "auto",
+        block_size: int | None = None,
+        cell_size: float | None = None,
     ):
         self.N, self.D = Y.shape
         self.kernel = kernel
         self.leave_out = leave_out
         self.embedding = embedding
         self.dtype = np.dtype(dtype)
+        self.method = method
         self.Yc = Y - Y.mean(axis=0)
-        self.Y1 = np.hstack([self.Yc, np.ones((self.N, 1))]).astype(self.dtype)
+        self.Y1_64 = np.hstack([self.Yc, np.ones((self.N, 1))])
+        self.Y1 = self.Y1_64.astype(self.dtype)
         rows, cols = _Sequences(sequence_ids, self.N).masked_pairs(leave_out)
         _check_mask_leaves_partners(rows, self.N, leave_out)
-        self.mask_rows, self.mask_cols = rows, cols
-        self.mask_flat = rows * self.N + cols
+        by_col = np.argsort(cols, kind="stable")
+        self._mask_rows_c = rows[by_col]
+        self._mask_ptr = np.searchsorted(cols[by_col], np.arange(self.N + 1))
+        if block_size is None:
+            if method == "dense" or (method == "auto" and self.N <= _DENSE_MAX_N):
+                block_size = self.N
+            else:
+                block_size = max(_MIN_BLOCK, _BLOCK_BYTES // (self.N * self.dtype.itemsize))
+        self.block_size = int(min(self.N, block_size))
         self._buffers: tuple[np.ndarray, np.ndarray] | None = None
+        self.radius = 1.0 if kernel == "quartic" else math.sqrt(2.0 * _GAUSS_CUTOFF)
+        self.cell_size = cell_size
+        self._loc = np.full(self.N, -1, dtype=np.intp)
+        # Tiles drop (Gaussian) weights below exp(-50): a column whose kernel sum is below
+        # this is recomputed against all rows.
+        self._tile_floor = self.N * math.exp(-_GAUSS_CUTOFF) / _EPS if kernel == "gaussian" else 0
+        self.last_method = ""  # what the last call used, and its share of N^2 (benchmark)
+        self.last_fill = 1.0
 
     def set_embedding(self, embedding: _Embedding) -> None:
         self.embedding = embedding
 
     def _masked_rows_of(self, j: int) -> np.ndarray:
-        return self.mask_rows[self.mask_cols == j]
+        return self._mask_rows_c[self._mask_ptr[j] : self._mask_ptr[j + 1]]
 
-    def _buffers_(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._buffers is None:
-            shape = (self.N, self.N)
-            self._buffers = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
-        return self._buffers
+    def _work(self, nr: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Two C-contiguous ``(nr, b)`` work buffers (views of two reused flat arrays)."""
+        size = nr * b
+        if self._buffers is None or self._buffers[0].size < size:
+            n = max(size, self.N * self.block_size)
+            self._buffers = (np.empty(n, self.dtype), np.empty(n, self.dtype))
+        return (
+            self._buffers[0][:size].reshape(nr, b),
+            self._buffers[1][:size].reshape(nr, b),
+        )
 
     def __call__(self, X: np.ndarray, *, with_gradient: bool = True):
-        N, D = self.N, self.D
-        dt = self.dtype
+        N, D, dt = self.N, self.D, self.dtype
         Z = self.embedding.embed(X)
         Z -= Z.mean(axis=0)  # distances are translation invariant; centring keeps GEMM accurate
         m = Z.shape[1]
@@ -258,50 +343,133 @@ class _Problem:
         right[:, :m] = Z
         right[:, m] = 1.0
         right[:, m + 1] = -half_sq
-        buf1, buf2 = self._buffers_()
-        np.matmul(left, right.T, out=buf1)  # buf1 = -d/2
-        flat1 = buf1.reshape(-1)
+        Z1 = np.empty((N, m + 1), dt)
+        Z1[:, :m] = Z
+        Z1[:, m] = 1.0
+        clamp = False
         if self.kernel == "gaussian":
             extent = Z.max(axis=0) - Z.min(axis=0)  # bounds every latent distance
-            if 0.5 * float(extent @ extent) > -_GAUSS_FLOOR[dt]:
+            clamp = 0.5 * float(extent @ extent) > -_GAUSS_FLOOR[dt]
+        ev = _Evaluation(
+            Z=Z,
+            half_sq=half_sq,
+            left=left,
+            right=right,
+            Z1=Z1,
+            clamp=clamp,
+            F=np.empty((N, D)),
+            no_grad=np.zeros(N, dtype=bool),
+            HZ=np.zeros((N, m + 1)),
+            HtZ=np.zeros((N, m + 1)),
+            with_gradient=with_gradient,
+        )
+        tiles = self._tiles(Z) if self.method in ("auto", "tiles") else None
+        B = self.block_size
+        if tiles is None:
+            self.last_method, self.last_fill = "dense" if B == N else "blocked", 1.0
+            for a in range(0, N, B):
+                self._columns(ev, slice(a, min(N, a + B)))
+        else:
+            self.last_method = "tiles"
+            skipped = [self._columns(ev, cols, rows) for cols, rows in tiles]
+            bad = np.sort(np.concatenate(skipped))
+            for a in range(0, bad.size, B):
+                self._columns(ev, bad[a : a + B])
+        E = ev.F - self.Yc
+        value = float(np.einsum("ij,ij->", E, E)) / N
+        if not with_gradient:
+            return value
+        alpha = 1.0 if self.kernel == "gaussian" else 4.0  # -2 k' = alpha V
+        HZ, HtZ = ev.HZ, ev.HtZ
+        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
+        return value, self.embedding.pull_back(gz, X)
+
+    # -- blocks of columns -----------------------------------------------------------------
+    def _mask_in(self, cols, b: int, rows: np.ndarray | None) -> np.ndarray:
+        """Flat indices, in the ``(rows, b)`` block of columns ``cols``, of masked entries."""
+        if isinstance(cols, slice):
+            lo, hi = self._mask_ptr[cols.start], self._mask_ptr[cols.stop]
+            r = self._mask_rows_c[lo:hi]
+            c = np.repeat(np.arange(b), np.diff(self._mask_ptr[cols.start : cols.stop + 1]))
+        else:  # the masked rows of each column, concatenated
+            start = self._mask_ptr[cols]
+            lengths = self._mask_ptr[cols + 1] - start
+            c = np.repeat(np.arange(b), lengths)
+            first = np.cumsum(lengths) - lengths
+            r = self._mask_rows_c[np.arange(c.size) - first[c] + start[c]]
+        if rows is not None:  # rows -> positions within rows, dropping the others
+            r = self._loc[r]
+            keep = r >= 0
+            r, c = r[keep], c[keep]
+        return r * b + c
+
+    def _columns(self, ev: _Evaluation, cols, rows: np.ndarray | None = None) -> np.ndarray:
+        """Columns ``cols`` (a slice or sorted indices) against all rows or ``rows``.
+
+        Sets their reconstructions and adds their terms to ``HZ`` / ``HtZ``.  Against a
+        subset of rows, columns whose kernel sum is below the tile floor are left out and
+        returned (to be recomputed against all rows); otherwise nothing is returned.
+        """
+        D, dt = self.D, self.dtype
+        idx = np.arange(self.N)[cols] if isinstance(cols, slice) else cols
+        b = idx.size
+        if rows is None:
+            nr, left, Y1, Z1r = self.N, ev.left, self.Y1, ev.Z1
+        else:
+            nr, left, Y1, Z1r = rows.size, ev.left[rows], self.Y1[rows], ev.Z1[rows]
+            self._loc[rows] = np.arange(nr)
+        buf1, buf2 = self._work(nr, b)
+        np.matmul(left, ev.right[cols].T, out=buf1)  # buf1 = -d/2
+        flat1 = buf1.reshape(-1)
+        masked = self._mask_in(cols, b, rows)
+        if rows is not None:
+            self._loc[rows] = -1
+        if self.kernel == "gaussian":
+            if ev.clamp:
                 np.maximum(buf1, _GAUSS_FLOOR[dt], out=buf1)
             np.exp(buf1, out=buf1)
-            flat1[self.mask_flat] = 0.0
+            flat1[masked] = 0.0
             W = V = buf1  # V: -2 k'(d) / alpha, here k' = -W/2 and alpha = 1
-            alpha = 1.0
         else:
             buf1 *= 2.0
             buf1 += 1.0
             np.maximum(buf1, 0.0, out=buf1)  # T = (1 - d)_+
-            flat1[self.mask_flat] = 0.0
+            flat1[masked] = 0.0
             np.multiply(buf1, buf1, out=buf2)
             W, V = buf2, buf1  # k' = -2 T, so -2 k' = 4 T
-            alpha = 4.0
-        U = (W.T @ self.Y1).astype(np.float64)  # (N, D + 1): [W^T Y, s]
+        U = (W.T @ Y1).astype(np.float64)  # (b, D + 1): [W^T Y, s]
         s = U[:, D].copy()
-        F = np.empty((N, D))
-        no_grad = self._fix_degenerate_columns(U, s, F, Z, half_sq, W)
-        good = ~no_grad
-        F[good] = U[good, :D] / s[good, None]
-        E = F - self.Yc
-        value = float(np.einsum("ij,ij->", E, E)) / N
-        if not with_gradient:
-            return value
-        c = np.einsum("ij,ij->i", E, F)
-        Et = np.empty((N, D + 1))
+        Fb = np.empty((b, D))
+        skipped = np.empty(0, dtype=np.intp)
+        if rows is None:
+            ng = self._fix_degenerate_columns(U, s, Fb, ev.Z, ev.half_sq, W, idx)
+            good = ~ng
+            Fb[good] = U[good, :D] / s[good, None]
+            ev.F[cols] = Fb
+            ev.no_grad[cols] = ng
+        else:
+            good = s >= self._tile_floor if self._tile_floor else s > 0.0
+            skipped = idx[~good]
+            Fb[good] = U[good, :D] / s[good, None]
+            Fb[~good] = 0.0
+            ev.F[idx[good]] = Fb[good]
+        if not ev.with_gradient:
+            return skipped
+        Eb = Fb - self.Yc[cols]
+        c = np.einsum("ij,ij->i", Eb, Fb)
+        Et = np.empty((b, D + 1))
         inv_s = np.where(good, 1.0 / np.where(good, s, 1.0), 0.0)
-        Et[:, :D] = E * inv_s[:, None]
+        Et[:, :D] = Eb * inv_s[:, None]
         Et[:, D] = -c * inv_s
         P = buf2
-        np.matmul(self.Y1, Et.T.astype(dt), out=P)  # P_ij = (y_i - f_j) . e_j / s_j
+        np.matmul(Y1, Et.T.astype(dt), out=P)  # P_ij = (y_i - f_j) . e_j / s_j
         P *= V
-        Z1 = np.empty((N, m + 1), dt)
-        Z1[:, :m] = Z
-        Z1[:, m] = 1.0
-        HZ = (P @ Z1).astype(np.float64)
-        HtZ = (P.T @ Z1).astype(np.float64)
-        gz = (-2.0 * alpha / N) * (Z * (HZ[:, m] + HtZ[:, m])[:, None] - HZ[:, :m] - HtZ[:, :m])
-        return value, self.embedding.pull_back(gz, X)
+        if rows is None:
+            ev.HZ += (P @ ev.Z1[cols]).astype(np.float64)
+        else:
+            ev.HZ[rows] += (P @ ev.Z1[cols]).astype(np.float64)
+        ev.HtZ[cols] += (P.T @ Z1r).astype(np.float64)
+        return skipped
 
     def _fix_degenerate_columns(
         self,
@@ -311,34 +479,84 @@ class _Problem:
         Z: np.ndarray,
         half_sq: np.ndarray,
         W: np.ndarray,
+        idx: np.ndarray,
     ) -> np.ndarray:
         """Handle columns whose kernel sum vanishes (or underflows); return a no-gradient mask.
 
+        ``U``, ``s``, ``F`` and the columns of ``W`` belong to the samples ``idx``.
         Gaussian: the column is recomputed exactly with a shifted exponent (softmax), so
         the value and gradient stay exact.  Quartic: no unmasked sample lies in the kernel
         support, the reconstruction is the nearest unmasked sample (the limit of Eq. (4)
         as the last neighbour leaves the support) and the term is locally constant.
         """
-        no_grad = np.zeros(self.N, dtype=bool)
+        no_grad = np.zeros(idx.size, dtype=bool)
         if self.kernel == "gaussian":
             bad = np.flatnonzero(s < math.exp(_GAUSS_FLOOR[self.dtype] + _GAUSS_MARGIN[self.dtype]))
         else:
             bad = np.flatnonzero(s <= 0.0)
-        for j in bad:
+        for k in bad:
+            j = idx[k]
             neg_half_d = Z @ Z[j] - half_sq - half_sq[j]
             neg_half_d[self._masked_rows_of(j)] = -np.inf
             if self.kernel == "gaussian":
                 w = np.exp(neg_half_d - neg_half_d.max())
-                W[:, j] = w
-                U[j] = w @ self.Y1.astype(np.float64)
-                s[j] = U[j, self.D]
+                W[:, k] = w
+                U[k] = w @ self.Y1_64
+                s[k] = U[k, self.D]
             else:
                 nearest = int(np.argmax(neg_half_d))
-                U[j, : self.D] = self.Yc[nearest]
-                s[j] = 1.0
-                F[j] = self.Yc[nearest]
-                no_grad[j] = True
+                U[k, : self.D] = self.Yc[nearest]
+                s[k] = 1.0
+                F[k] = self.Yc[nearest]
+                no_grad[k] = True
         return no_grad
+
+    # -- tiles -------------------------------------------------------------------------------
+    def _tiles(self, Z: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """Groups of nearby columns and the rows within reach; None if dense is cheaper.
+
+        A grid over ``Z`` (cells of half the kernel radius, enlarged until they hold
+        ``_TILE_MIN_OCCUPANCY`` samples on average) groups the columns; the rows of a
+        group are those within ``radius + spread`` of its centre, ``spread`` being its
+        farthest member from the centre, so they include every row within ``radius`` of
+        any member.
+        """
+        N = self.N
+        if self.method == "auto" and N <= _DENSE_MAX_N:
+            return None
+        lo = Z.min(axis=0)
+        g = self.cell_size or _TILE_CELL * self.radius
+        for _ in range(8):
+            cell = np.floor((Z - lo) / g).astype(np.int64)
+            dims = cell.max(axis=0) + 1
+            if float(np.prod(dims.astype(np.float64))) > 2.0**62:
+                g *= 2.0
+                continue
+            key = np.ravel_multi_index(tuple(cell.T), tuple(dims))
+            _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+            if self.cell_size or _TILE_MIN_OCCUPANCY * counts.size <= N:
+                break
+            g *= math.sqrt(_TILE_MIN_OCCUPANCY * counts.size / N)
+        order = np.argsort(inverse, kind="stable")
+        starts = np.cumsum(counts) - counts
+        Zs = Z[order]
+        centre = 0.5 * (
+            np.minimum.reduceat(Zs, starts, axis=0) + np.maximum.reduceat(Zs, starts, axis=0)
+        )
+        off = Zs - np.repeat(centre, counts, axis=0)
+        spread = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), starts))
+        near = cKDTree(Z).query_ball_point(centre, self.radius + spread, return_sorted=True)
+        sizes = np.fromiter((len(n) for n in near), dtype=np.int64, count=len(near))
+        self.last_fill = float(sizes @ counts) / (float(N) * N)
+        if self.method == "auto" and self.last_fill > _TILE_MAX_FILL:
+            return None
+        tiles = []
+        for k, members in enumerate(np.split(order, starts[1:])):
+            rows = np.asarray(near[k], dtype=np.intp)
+            cols = np.sort(members)
+            chunk = max(1, _BLOCK_BYTES // (rows.size * self.dtype.itemsize))
+            tiles += [(cols[a : a + chunk], rows) for a in range(0, cols.size, chunk)]
+        return tiles
 
 
 # ---------------------------------------------------------------------------------------
@@ -378,7 +596,11 @@ def objective(
 
     Computes ``R(X) = (1/N) sum_m ||y_m - f_m(x_m; X)||^2`` (Eq. (3) of Steffen et al.,
     IROS 2008, with the leave-K-out estimator ``f_m`` of their Eq. (4)) and ``dR/dX`` in
-    matrix form, in ``O(N^2 (q + D))`` time and ``O(N^2)`` memory.  The kernel bandwidth
+    matrix form: ``O(N^2 (q + D))`` time and ``O(N^2)`` memory up to ``N = 1024``; above,
+    in blocks of columns (at most 32 MB per work buffer), and, where the latent points
+    are spread beyond the kernel's reach, only against the rows within it (exact for
+    the quartic kernel, Gaussian weights below ``exp(-50)`` dropped with a per-column
+    guarantee of at most ``eps`` relative).  The kernel bandwidth
     is fixed at 1: scaling ``X`` is the same as changing the bandwidth.
 
     Parameters
