@@ -24,7 +24,7 @@ import zenoh
 from pydantic import ValidationError
 
 from services.trainer.settings import TrainerSettings
-from shared import keys
+from shared import keys, tasks
 from shared.bus import (
     DropCounter,
     accept,
@@ -114,7 +114,13 @@ class Worker(threading.Thread):
                 query.drop()  # sends the final reply marker
 
     def handle(self, query: Any, request: TrainRequest) -> None:
-        from services.trainer.jobs import Throttle, describe_error, run_job, store_upload
+        from services.trainer.jobs import (
+            Throttle,
+            describe_error,
+            run_job,
+            run_vendored_job,
+            store_upload,
+        )
 
         job = f"{request.name}-{next(self.counter)}"
 
@@ -141,13 +147,23 @@ class Worker(threading.Thread):
                     raise RequestError(str(exc), "dataset") from None
             else:
                 sequences = self.demos.get(request.task)
-                if not sequences:
-                    raise RequestError(
-                        f"no dataset given and no demonstrations collected for task "
-                        f"{request.task!r} (on {keys.DEMOS_ALL})",
-                        "dataset",
-                    )
             upload = store_upload if (self.settings.upload and request.upload) else None
+            if request.dataset is None and not sequences and tasks.get(request.task).learner:
+                # nothing collected: the task's vendored demonstrations (door opening's)
+                replies = run_vendored_job(
+                    request.task, name=request.name, upload=upload, progress=progress,
+                    run_evaluation=request.evaluate and self.settings.evaluate,
+                    practice_seeds=None if request.practice is None else range(request.practice),
+                )  # fmt: skip
+                reply_json(query, replies[0])
+                log.info("job %s done: %s v%s", job, replies[0].name, replies[0].version)
+                return
+            if not sequences:
+                raise RequestError(
+                    f"no dataset given and no demonstrations collected for task "
+                    f"{request.task!r} (on {keys.DEMOS_ALL})",
+                    "dataset",
+                )
             result = run_job(
                 sequences,
                 name=request.name,

@@ -138,67 +138,36 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_vendored(args: argparse.Namespace) -> int:
-    """Train the task's learner on its vendored demonstrations and store the manifold."""
-    from services.trainer.jobs import store_upload
-    from shared import tasks
+    """Train the task's learner on its vendored demonstrations and store the manifolds."""
+    from services.trainer.jobs import run_vendored_job, store_upload
     from shared.errors import InputError
     from shared.store_client import StoreError
 
-    try:
-        task = tasks.get(args.task)
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if task.learner is None:
-        print(
-            f"error: --dataset is required: {task.name} has no vendored demonstrations "
-            "(record some: manifolds record --out demos.npz)",
-            file=sys.stderr,
-        )
-        return 2
-    bar = ProgressBar(f"{args.name} ({task.name})")
-    bar("load", 0.0, f"the demonstrations in {task.demonstrations}")
     practice = 100 if args.practice is None else args.practice
     if not 0 <= practice <= 10_000:
         print("error: --practice must be within 0..10000", file=sys.stderr)
         return 2
     try:
-        learned = task.learner_function()(
-            task, run_evaluation=not args.no_eval, progress=bar,
-            practice_seeds=range(practice),
+        replies = run_vendored_job(
+            args.task, name=args.name, run_evaluation=not args.no_eval,
+            upload=None if args.no_upload else store_upload,
+            progress=ProgressBar(f"{args.name} ({args.task})"), practice_seeds=range(practice),
         )  # fmt: skip
     except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        hint = " (record some: manifolds record --out demos.npz, then --dataset)"
+        print(f"error: {exc}{hint if exc.field == 'dataset' else ''}", file=sys.stderr)
         return 2
-    replies = []
-    for suffix, manifold, metrics in learned:
-        name = args.name + suffix
-        version = None
-        if not args.no_upload:
-            bar("upload", 0.97, f"uploading {name} to the store")
-            try:
-                version = store_upload(
-                    name, manifold, task=task.name, method=manifold.method, metrics=metrics
-                )
-            except StoreError as exc:
-                print(f"error: {exc} (use --no-upload to train without the store)",
-                      file=sys.stderr)  # fmt: skip
-                return 1
-        replies.append({
-            "name": name, "version": version, "method": manifold.method, "task": task.name,
-            "uploaded": version is not None, "n_samples": manifold.n_samples,
-            "parameters": manifold.param_names, "metrics": metrics,
-        })  # fmt: skip
-    bar("done", 1.0, f"{args.name}: done")
+    except StoreError as exc:
+        print(f"error: {exc} (use --no-upload to train without the store)", file=sys.stderr)
+        return 1
+    out = [r.model_dump(mode="json") for r in replies]
     if args.json:
-        print(json.dumps(replies[0] if len(replies) == 1 else replies, indent=2))
+        print(json.dumps(out[0] if len(out) == 1 else out, indent=2))
         return 0
     for r in replies:
-        print(f"{r['name']}:")
-        for key, value in r["metrics"].items():
+        print(f"{r.name}:")
+        for key, value in r.metrics.items():
             print(f"{key:>22}: {value:.4g}")
-        stored = (
-            f"stored as {r['name']} version {r['version']}" if r["uploaded"] else "not uploaded"
-        )
-        print(f"{r['name']} ({task.name}): {r['n_samples']} samples; {stored}")
+        stored = f"stored as {r.name} version {r.version}" if r.uploaded else "not uploaded"
+        print(f"{r.name} ({r.task}): {r.n_samples} samples; {stored}")
     return 0

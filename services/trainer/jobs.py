@@ -193,6 +193,48 @@ def _run_job(
     return JobResult(reply, construction, evaluation, figures)
 
 
+def run_vendored_job(
+    task_name: str,
+    *,
+    name: str,
+    run_evaluation: bool = True,
+    upload: Uploader | None = None,
+    progress: Progress = _no_progress,
+    practice_seeds: range | None = None,
+) -> list[TrainReply]:
+    """Train a task's learner on its vendored demonstrations (``Task.learner``): one reply
+    per manifold it learns, the first the task's own (stored as ``name``, the others as
+    ``name`` plus their suffix). ConstructionError if the task has no learner."""
+    from shared import tasks
+
+    task = tasks.get(task_name)
+    if task.learner is None:
+        raise ConstructionError(
+            f"no dataset given and {task.name} has no vendored demonstrations", "dataset"
+        )
+    progress("load", 0.0, f"the demonstrations in {task.demonstrations}")
+    kwargs = {} if practice_seeds is None else {"practice_seeds": practice_seeds}
+    learned = task.learner_function()(
+        task, run_evaluation=run_evaluation, progress=progress, **kwargs
+    )
+    replies = []
+    for suffix, manifold, metrics in learned:
+        version = None
+        if upload is not None:
+            progress("upload", 0.97, f"uploading {name + suffix} to the store")
+            version = int(upload(name + suffix, manifold, task=task.name,
+                                 method=manifold.method, metrics=metrics))  # fmt: skip
+        replies.append(TrainReply(
+            name=name + suffix, version=version, method=manifold.method, task=task.name,
+            uploaded=version is not None, n_sequences=int(metrics.get("n_sequences", 0)),
+            n_samples=manifold.n_samples, radii_cm=[],
+            train_time_s=float(metrics.get("train_time_s", 0.0)),
+            metrics={k: float(v) for k, v in metrics.items()},
+        ))  # fmt: skip
+    progress("done", 1.0, f"{name}: done")
+    return replies
+
+
 def describe_error(exc: BaseException) -> tuple[str, str | None]:
     """(message, field) for an ErrorReply."""
     if isinstance(exc, ConstructionError):
@@ -200,4 +242,11 @@ def describe_error(exc: BaseException) -> tuple[str, str | None]:
     return f"{type(exc).__name__}: {exc}", None
 
 
-__all__ = ["JobResult", "Throttle", "describe_error", "run_job", "store_upload"]
+__all__ = [
+    "JobResult",
+    "Throttle",
+    "describe_error",
+    "run_job",
+    "run_vendored_job",
+    "store_upload",
+]

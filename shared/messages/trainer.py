@@ -44,6 +44,11 @@ class TrainRequest(Request):
     task: KeyChunk = DEFAULT_TASK
     evaluate: bool = Field(default=True, description="run the evaluation (LOO, LORO, ...)")
     upload: bool = Field(default=True, description="store the manifold (if the trainer may upload)")
+    practice: Annotated[int, Field(ge=0, le=10_000)] | None = Field(
+        default=None,
+        description="tasks learned from vendored demonstrations (door-opening): practice "
+        "episodes on env seeds 0..N-1 (default: the task's, 100)",
+    )
 
 
 class TrainReply(Message):

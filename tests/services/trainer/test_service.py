@@ -207,3 +207,30 @@ def test_sigterm_abandons_the_running_job_with_an_error_reply(router, bus_sessio
     ((reply, err),) = result
     assert reply is None and "shutting down" in err.error
     assert "abandoned" in trainer.output
+
+
+def test_a_task_with_vendored_demonstrations_trains_on_request(router, bus_session, store):
+    """door-opening: no dataset, nothing collected: the trainer learns from the vendored
+    human demonstrations (and a little practice) and stores the manifold."""
+    from shared.bus import wait_alive
+    from shared.store_client import StoreClient
+
+    env = _env(MM_STORE_URL=store, MM_STORE_TOKEN="test-token", MM_BUS_INSTANCE="t-door")
+    with python_module("services.trainer", env=env) as trainer:
+        trainer.wait_for_line("trainer ready", timeout=60)
+        assert wait_alive(bus_session, "trainer", "t-door", timeout_s=10)
+        request = {"name": "door", "task": "door-opening", "evaluate": False, "practice": 2}
+        reply, err = _get(bus_session, json.dumps(request).encode())
+        assert err is None, err
+        assert (reply.name, reply.task, reply.version, reply.uploaded) == (
+            "door",
+            "door-opening",
+            1,
+            True,
+        )
+        assert reply.metrics["practice_episodes"] == 2
+        with StoreClient(url=store) as client:
+            manifold, version = client.load_manifold("door")
+            human, _ = client.load_manifold("door-human")
+        assert version == 1 and manifold.param_names == ["door_x", "door_y", "door_z"]
+        assert manifold.posture_dim == 28 and human.n_samples == 25 * 60
