@@ -186,6 +186,7 @@ def _run_job(
         n_sequences=construction.n_sequences,
         n_samples=construction.n_samples,
         radii_cm=[float(r) for r in radii],
+        parameters=construction.manifold.param_names,
         train_time_s=construction.train_time_s,
         metrics={k: float(v) for k, v in metrics.items()},
     )
@@ -227,7 +228,7 @@ def run_vendored_job(
         replies.append(TrainReply(
             name=name + suffix, version=version, method=manifold.method, task=task.name,
             uploaded=version is not None, n_sequences=int(metrics.get("n_sequences", 0)),
-            n_samples=manifold.n_samples, radii_cm=[],
+            n_samples=manifold.n_samples, radii_cm=[], parameters=manifold.param_names,
             train_time_s=float(metrics.get("train_time_s", 0.0)),
             metrics={k: float(v) for k, v in metrics.items()},
         ))  # fmt: skip

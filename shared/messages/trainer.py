@@ -62,6 +62,9 @@ class TrainReply(Message):
     n_sequences: int
     n_samples: int
     radii_cm: list[FiniteFloat]
+    parameters: list[str] = Field(
+        default_factory=list, description="what latent dims 1..k mean (radius_cm; door_x ...)"
+    )
     train_time_s: FiniteFloat
     metrics: dict[str, FiniteFloat] = Field(description="the evaluation, as stored")
 
