@@ -182,6 +182,17 @@ class DoorSim:
             door=self.door_state(),
         )
 
+    def show(self, state: HandState) -> None:
+        """Mirror a state physics published into this data (kinematics only: no step);
+        a viewer draws it. Raises ValueError if the posture is not the task's 28 values."""
+        d = self.data
+        d.qpos[:N_POSTURE] = self.task.check_target(state.q)
+        if state.door is not None:
+            d.qpos[self._hinge_qpos] = state.door.hinge
+            d.qpos[self._latch_qpos] = state.door.latch
+        d.time = state.t
+        mujoco.mj_forward(self.model, d)
+
     def describe(self) -> DoorScene:
         return DoorScene(
             door_pos=[float(v) for v in self.door_pos],

@@ -175,6 +175,15 @@ class HandSim:
             contacts=self.contacts(),
         )
 
+    def show(self, state: HandState) -> None:
+        """Mirror a state physics published into this data (kinematics only: no step);
+        a viewer draws it. Raises ValueError if the posture is not 24 finite angles."""
+        sc.set_posture(self.scene, self.data, hm.validate_posture(np.asarray(state.q)))
+        if state.cap_angle is not None:
+            self.data.qpos[self.scene.cap_qpos] = state.cap_angle
+        self.data.time = state.t
+        mujoco.mj_forward(self.model, self.data)
+
     def describe(self) -> SceneDescription:
         p = self.params
         info = self.scene.describe()

@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "up": "services.cli.up",
     "status": "services.cli.status",
     "log": "services.cli.log",
+    "view": "services.viewer.cli",
     "record": "services.datasource.cli",
     "train": "services.trainer.cli",
     "turn": "services.controller.cli",

@@ -27,6 +27,7 @@ from services.store.api.routes import health, manifolds, operations, pages
 from services.store.db import create_db_engine, upgrade
 from services.store.settings import StoreSettings, get_settings
 from services.store.state import StoreState
+from shared.liveview.http import live_router
 
 log = logging.getLogger("mm.store")
 
@@ -61,6 +62,8 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
             yield
         finally:
             state = getattr(app.state, "store", None)
+            if state is not None:
+                state.close_live_view()
             if state is not None and state.alive_token is not None:
                 state.alive_token.undeclare()
                 state.alive_token = None
@@ -77,6 +80,9 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
     app.state.settings = settings
     for module in (health, pages, manifolds, operations, figure_routes):
         app.include_router(module.router)
+    app.include_router(
+        live_router(lambda: app.state.store.live_view(), title="Manipulation manifolds: live view")
+    )
     _install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     _install_openapi(app, with_auth=settings.token_value is not None)

@@ -35,6 +35,9 @@ class StoreSettings(MMSettings):
     cache_size: int = Field(default=32, ge=1, description="fitted models kept in memory")
     bus: bool = Field(default=True, description="publish announcements on Zenoh")
     migrate: bool = Field(default=True, description="run Alembic migrations at start-up")
+    live_hand: str = Field(
+        default="rh", pattern=r"^[A-Za-z0-9_.\-]+$", description="the hand the /live page shows"
+    )
     log_level: str = Field(default="info", pattern=r"^(critical|error|warning|info|debug)$")
     # Test-only: hold every upload transaction open this long before committing,
     # so a test can kill the process inside it. Never set it in production.

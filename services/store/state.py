@@ -27,6 +27,7 @@ class StoreState:
     figures: compute.LRUCache = field(init=False)
     sessions: sessionmaker[Session] = field(init=False)
     alive_token: Any | None = None
+    live: Any | None = None  # a shared.liveview.LiveView, made on the first /live request
 
     def __post_init__(self) -> None:
         self.models = compute.LRUCache(self.settings.cache_size)
@@ -53,6 +54,26 @@ class StoreState:
     def forget(self, name: str, version: int) -> None:
         self.models.evict(lambda k: k == (name, version))
         self.figures.evict(lambda k: k[:2] == (name, version))
+
+    # --- live view --------------------------------------------------------------------
+    def live_view(self) -> Any:
+        """The live view of ``live_hand`` (made and started on first use)."""
+        from shared.liveview import LiveView
+        from shared.liveview.http import LiveViewUnavailable
+
+        if self.bus is None:
+            raise LiveViewUnavailable(
+                "the store runs without a bus (MM_STORE_BUS=false): no live view; "
+                "run `manifolds view` instead"
+            )
+        if self.live is None:
+            self.live = LiveView(self.bus, self.settings.live_hand).start()
+        return self.live
+
+    def close_live_view(self) -> None:
+        if self.live is not None:
+            self.live.close()
+            self.live = None
 
     # --- bus --------------------------------------------------------------------------
     def announce(self, row: ManifoldVersion) -> None:

@@ -33,7 +33,8 @@ def index(session: SessionDep) -> HTMLResponse:
         f"<style>{STYLE}</style></head><body>",
         "<h1>Manipulation manifolds</h1>",
         f"<p>{total} manifold(s). API: <a href='/docs'>/docs</a>, "
-        "<a href='/openapi.json'>/openapi.json</a>.</p>",
+        "<a href='/openapi.json'>/openapi.json</a>. "
+        "The hand live: <a href='/live'>/live</a>.</p>",
     ]
     if rows:
         body.append(
