@@ -33,7 +33,7 @@
       }
       state.error = body.error;
       const what = body.task ? `${body.title} (${body.task}), hand ${body.hand}` : `hand ${body.hand}`;
-      setStatus(`${what}: ${body.states} states, ${body.frames} frames` + (body.error ? ` (${body.error})` : ""), !!body.error);
+      setStatus(`${what}: ${body.states} states received, ${body.frames} frames drawn, ${body.dropped} bad messages dropped` + (body.error ? ` (${body.error})` : ""), !!body.error);
     } catch (e) {
       state.error = String(e.message || e);
       setStatus(`live view unavailable: ${state.error}`, true);
