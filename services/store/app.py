@@ -81,7 +81,11 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
     for module in (health, pages, manifolds, operations, figure_routes):
         app.include_router(module.router)
     app.include_router(
-        live_router(lambda: app.state.store.live_view(), title="Manipulation manifolds: live view")
+        live_router(
+            lambda: app.state.store.live_view(),
+            title="Manipulation manifolds: live view",
+            include_in_schema=False,  # a browser page (docs/viewer.md), not the store's API
+        )
     )
     _install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

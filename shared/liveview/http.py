@@ -37,8 +37,12 @@ class LiveViewUnavailable(UnavailableError):
     """There is no live view to serve here (and why)."""
 
 
-def live_router(get_view: Callable[[], LiveView], *, title: str = "Live view") -> APIRouter:
-    router = APIRouter(prefix="/live", tags=["live view"])
+def live_router(
+    get_view: Callable[[], LiveView], *, title: str = "Live view", include_in_schema: bool = True
+) -> APIRouter:
+    """The routes (module docstring); ``include_in_schema=False`` keeps them out of an
+    API's OpenAPI schema (the store's: they are a browser page, not its API)."""
+    router = APIRouter(prefix="/live", tags=["live view"], include_in_schema=include_in_schema)
 
     def view_or_503() -> LiveView:
         try:
