@@ -40,20 +40,25 @@ def _env(endpoint: str, **extra: str) -> dict[str, str]:
 
 @pytest.fixture
 def mover(bus_session) -> Iterator[callable]:
-    """Stream targets that swing every joint around the middle of its range (50 Hz)."""
+    """Stream targets that swing the hand's joints around the middle of their ranges
+    (50 Hz); an arm (the door's) stays at zero, so the hand stays in view."""
     stop = threading.Event()
     threads: list[threading.Thread] = []
 
     def start(task_name: str, hand: str) -> None:
         task = tasks.get(task_name)
         lo, hi = task.joint_ranges[:, 0], task.joint_ranges[:, 1]
+        hand_joints = np.zeros(task.posture_dim, dtype=bool)
+        hand_joints[task.error_joints] = True
+        rest = task.clamp(np.zeros(task.posture_dim))
         publisher = bus.hot_publisher(bus_session, keys.hand_target(hand))
 
         def loop() -> None:
             t0 = time.monotonic()
             while not stop.is_set():
                 phase = 2 * math.pi * (time.monotonic() - t0) / 1.5
-                q = 0.5 * (lo + hi) + 0.3 * (hi - lo) * math.sin(phase)
+                swing = 0.5 * (lo + hi) + 0.3 * (hi - lo) * math.sin(phase)
+                q = np.where(hand_joints, swing, rest)
                 publisher.put(encode_joints(q, task.posture_dim))
                 stop.wait(0.02)
 
