@@ -28,8 +28,8 @@ log = logging.getLogger("mm.up")
 # Start order: the store first (others talk to it), then physics (datasource and
 # controller need it).
 SERVICES = ("store", "physics", "datasource", "trainer", "controller")
-# Started only when named in --services (e.g. --services physics,ros2).
-OPTIONAL_SERVICES = ("ros2",)
+# Started only when named in --services (e.g. --services physics,ros2,viewer).
+OPTIONAL_SERVICES = ("ros2", "viewer")
 
 
 def installed_services(optional: bool = False) -> list[str]:
