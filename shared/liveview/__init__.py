@@ -35,6 +35,7 @@ import numpy as np
 
 from shared import keys, tasks
 from shared.bus import DropCounter, decode_or_drop
+from shared.errors import ManifoldsError
 from shared.messages import HandState, PhysicsEvent, PhysicsInfo
 from shared.physics_client import PhysicsClient
 
@@ -258,8 +259,8 @@ class LiveView:
             self._cond.notify_all()
             while self._frame is None or self._frame.seq <= after:
                 remaining = deadline - time.monotonic()
-                if remaining <= 0 or self._closed.is_set():
-                    break
+                if remaining <= 0 or self._closed.is_set() or self._thread is None:
+                    break  # (no thread: drawing failed, status().error says why)
                 self._cond.wait(remaining)
                 self._wanted_at = time.monotonic()
             return self._frame
@@ -306,6 +307,7 @@ class LiveView:
                     with self._cond:
                         self._error = f"state does not fit the scene: {exc}"
                         self._info_stale = True
+                    self._closed.wait(1.0)  # not a query per state while it lasts
                     continue
                 rgb = renderer.render(sim.data, self.camera or sim.task.cameras[0])
                 jpeg = _jpeg(rgb, self.jpeg_quality)
@@ -318,7 +320,10 @@ class LiveView:
                 next_at = max(next_at + 1.0 / self.fps, now)
                 self._closed.wait(max(0.0, next_at - now))
         except Exception as exc:  # noqa: BLE001 - say why there are no frames; plots go on
-            log.exception("live view of %s: drawing failed", self.hand)
+            if isinstance(exc, ManifoldsError):  # e.g. RenderError: no GL, an unknown camera
+                log.warning("live view of %s: drawing failed: %s", self.hand, exc)
+            else:
+                log.exception("live view of %s: drawing failed", self.hand)
             with self._cond:
                 self._error = f"drawing failed: {type(exc).__name__}: {exc}"
                 self._thread = None  # the next frame request starts a new one

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 from collections.abc import AsyncIterator, Callable
+from html import escape
 from pathlib import Path
 from typing import Annotated
 
@@ -53,7 +54,7 @@ def live_router(
     @router.get("", response_class=HTMLResponse, summary="the live page")
     def page() -> HTMLResponse:
         html = (STATIC / "live.html").read_text(encoding="utf-8")
-        return HTMLResponse(html.replace("{{title}}", title))
+        return HTMLResponse(html.replace("{{title}}", escape(title)))
 
     @router.get("/static/{name}", summary="the page's script and style")
     def asset(name: str) -> FileResponse:

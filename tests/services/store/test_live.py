@@ -12,6 +12,7 @@ import pytest
 
 from services.store.settings import StoreSettings
 from shared.bus import open_session
+from shared.liveview import LiveView
 from tests.services.store.helpers import live_store
 from tests.utils import python_module
 
@@ -65,6 +66,13 @@ def test_the_store_serves_the_live_view(router: str, tmp_path) -> None:
             data = next(line for line in lines if line.startswith("data: "))
         states = json.loads(data.removeprefix("data: "))
         assert states and len(states[0]["q"]) == 24 and "t" in states[0]
+
+        # an unknown camera: no frame, the reason in the status, the view keeps going
+        with LiveView(session, HAND, camera="nope") as view:
+            assert view.frame(timeout_s=10) is None
+            error = view.status().error
+            assert error is not None and "unknown camera 'nope'" in error and "closeup" in error
+            assert view.states_since(0)[1], "the plots' states still arrive"
         assert physics.alive(), physics.output[-2000:]
 
 
