@@ -102,10 +102,18 @@ def test_the_live_page_shows_the_hand_moving(
         MM_PHYSICS_WATCHDOG_S="0",
     )
     port = free_port()
-    viewer_env = _env(router_endpoint, MM_VIEWER_HAND=hand, MM_VIEWER_PORT=str(port))
+    if task == "cap-turning":  # the service, configured by MM_VIEWER_*
+        viewer_proc = python_module(
+            "services.viewer",
+            env=_env(router_endpoint, MM_VIEWER_HAND=hand, MM_VIEWER_PORT=str(port)),
+        )
+    else:  # the command: manifolds view
+        viewer_proc = python_module(
+            "services.cli", "view", "--hand", hand, "--port", str(port), env=_env(router_endpoint)
+        )
     with python_module("services.physics", env=physics_env) as physics:
         physics.wait_for_line("physics ready", timeout=60)
-        with python_module("services.viewer", env=viewer_env) as viewer, Browser() as browser:
+        with viewer_proc as viewer, Browser() as browser:
             viewer.wait_for_line("viewer ready", timeout=30)
             mover(task, hand)
             # a payload that is not a state: counted and dropped, the view goes on
@@ -142,6 +150,15 @@ def test_the_live_page_shows_the_hand_moving(
         Path(SHOTS).mkdir(parents=True, exist_ok=True)
         for shot in (first, second):
             shutil.copy(shot, Path(SHOTS) / shot.name)
+
+
+@pytest.mark.parametrize(
+    ("variable", "value"), [("MM_VIEWER_FPS", "0"), ("MM_VIEWER_CAMERA", "a/b")]
+)
+def test_a_bad_setting_is_one_line_and_exit_code_2(variable, value):
+    with python_module("services.viewer", env=_env("tcp/127.0.0.1:9", **{variable: value})) as p:
+        assert p.proc.wait(timeout=30) == 2
+    assert f"invalid setting {variable}" in p.output
 
 
 def test_the_viewer_says_when_there_is_no_router():
