@@ -57,6 +57,14 @@ class Browser:
 
     def __enter__(self) -> Browser:
         self.proc.start()
+        try:
+            self._connect()
+        except BaseException:
+            self.__exit__()  # never leave a browser behind
+            raise
+        return self
+
+    def _connect(self) -> None:
         line = self.proc.wait_for_line("DevTools listening on", timeout=30)
         port = int(line.rsplit(":", 1)[1].split("/", 1)[0])
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
@@ -65,7 +73,6 @@ class Browser:
             connect(pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
         )
         self.call("Page.enable")
-        return self
 
     def __exit__(self, *exc: object) -> None:
         try:
