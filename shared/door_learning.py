@@ -336,9 +336,34 @@ def practice(
 PRACTICE_SEEDS = range(0, 100)
 
 
+def from_messages(msgs: Sequence[Any]) -> list[DoorDemo]:
+    """Demonstration messages of the door task (``shared.messages.trainer.DemonstrationMessage``
+    with ``params`` door_x/y/z and ``signals`` hinge/latch, as the datasource publishes
+    them) as :class:`DoorDemo` (ValueError naming what is missing)."""
+    out = []
+    for m in msgs:
+        missing = [n for n in door.DOOR_POS_NAMES if n not in m.params]
+        missing += [n for n in ("hinge", "latch") if n not in m.signals]
+        q = np.asarray(m.postures, dtype=np.float64)
+        if missing or q.shape[1:] != (door.SPEC.posture_dim,):
+            raise ValueError(
+                f"demonstration {m.sequence_id}: not a door-opening demonstration "
+                f"(missing {', '.join(missing) or '-'}; postures {q.shape[1:]})"
+            )
+        n = len(q)
+        out.append(DoorDemo(
+            index=m.sequence_id, targets=q,
+            door_pos=np.array([m.params[k] for k in door.DOOR_POS_NAMES]),
+            latch=np.asarray(m.signals["latch"]), hinge=np.asarray(m.signals["hinge"]),
+            observations=np.zeros((n, 39)), actions=np.zeros((n, 28)),
+        ))  # fmt: skip
+    return out
+
+
 def learn(
-    demos: Sequence[DapgDemo],
+    demos: Sequence[DapgDemo] | None = None,
     *,
+    prepared: list[DoorDemo] | None = None,
     run_evaluation: bool = True,
     progress: Progress | None = None,
     practice_seeds: Sequence[int] = PRACTICE_SEEDS,
@@ -347,7 +372,8 @@ def learn(
     the 25 people alone, and ``("", ...)`` from the people and one round of practice
     (:func:`practice` on ``practice_seeds``; empty: no practice, the people's only)."""
     t0 = time.perf_counter()
-    prepared = prepare(demos)
+    if prepared is None:
+        prepared = prepare(demos or [])
     human = build_manifold(prepared)
     metrics = {"train_time_s": time.perf_counter() - t0, "n_sequences": float(len(prepared))}
     if run_evaluation:
@@ -378,10 +404,15 @@ def learn_vendored(
     run_evaluation: bool = True,
     progress: Progress | None = None,
     practice_seeds: Sequence[int] = PRACTICE_SEEDS,
+    demonstrations: Sequence[Any] | None = None,
 ) -> list[tuple[str, Manifold, dict[str, float]]]:
-    """:func:`learn` on the task's vendored demonstrations (the task's ``learner``)."""
+    """:func:`learn` on demonstration messages collected from the bus, or else on the
+    task's vendored demonstrations (the task's ``learner``)."""
     from shared import dapg
 
+    if demonstrations:
+        return learn(prepared=from_messages(demonstrations), run_evaluation=run_evaluation,
+                     progress=progress, practice_seeds=practice_seeds)  # fmt: skip
     return learn(
         dapg.load(task.demonstrations / VENDORED_FILE),
         run_evaluation=run_evaluation,
@@ -403,6 +434,7 @@ __all__ = [
     "anchor_phases",
     "build_manifold",
     "fit_promp",
+    "from_messages",
     "learn",
     "leave_one_demonstration_out",
     "monotonic_time",

@@ -46,6 +46,8 @@ def handle_record(
     t0 = time.perf_counter()
     if req.source == "mcap":
         return _import_mcap(session, req, t0)
+    if req.source == "dapg":
+        return _import_dapg(session, settings, req, t0, stop)
     physics = PhysicsClient(session, settings.hand, settings.step_timeout_s, stop)
     physics.check_lockstep()
 
@@ -139,6 +141,52 @@ def _import_mcap(session: zenoh.Session, req: RecordRequest, t0: float) -> bytes
         out=req.out,
     )
     bus.put_json(session, keys.demos_done(req.task), done)
+    return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
+
+
+def _import_dapg(
+    session: zenoh.Session,
+    settings: DatasourceSettings,
+    req: RecordRequest,
+    t0: float,
+    stop: threading.Event | None,
+) -> bytes:
+    """``source: dapg``: the task's vendored DAPG demonstrations (optionally replayed through
+    physics), published like a recording: ``mm/demos/<task>/<id>`` each, then ``done``."""
+    from services.datasource import dapg_import
+    from shared import dapg, tasks
+    from shared.door_learning import VENDORED_FILE
+
+    task = tasks.get(req.task)
+    if task.demonstrations is None:
+        raise RequestError(f"task: {task.name} has no vendored demonstrations", "task")
+    path = task.demonstrations / (req.dapg or VENDORED_FILE)
+    try:
+        demos = dapg.load(path)
+    except dapg.DapgError as exc:
+        raise RequestError(str(exc), "dapg") from None
+    physics = None
+    if req.replay:
+        physics = PhysicsClient(session, req.hand, settings.step_timeout_s, stop)
+        info = physics.check_lockstep()
+        if info.task.get("name") != task.name:
+            raise RequestError(
+                f"hand: physics {req.hand} runs {info.task.get('name')}, not {task.name}", "hand"
+            )
+    msgs = dapg_import.messages(demos, physics)  # all checked before any is published
+    for m in msgs:
+        bus.put_json(session, keys.demo(task.name, m.sequence_id), m)
+    log.info("imported %d DAPG demonstrations from %s%s", len(msgs), path.name,
+             " (replayed through physics)" if physics else "")  # fmt: skip
+    done = DemosDone(
+        task=task.name,
+        sequence_ids=[m.sequence_id for m in msgs],
+        seed=None,
+        demonstrator_version=msgs[0].source if msgs else "dapg",
+        summary=[],
+        out=None,
+    )
+    bus.put_json(session, keys.demos_done(task.name), done)
     return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
 
 

@@ -38,7 +38,8 @@ from shared.bus import (
     shutdown_on_signals,
 )
 from shared.dataset import Dataset, DatasetError, Demonstration
-from shared.errors import ShuttingDown
+from shared.errors import InputError, ShuttingDown
+from shared.keys import DEFAULT_TASK
 from shared.messages import RequestError
 from shared.messages.demos import DemosDone
 from shared.messages.trainer import DemonstrationMessage, TrainProgress, TrainRequest
@@ -47,9 +48,20 @@ from shared.settings import BusSettings, load_or_fail
 log = logging.getLogger("mm.trainer")
 
 
-def decode_demo(payload: bytes) -> Demonstration:
-    """A demonstration message -> :class:`shared.dataset.Demonstration` (raises on bad input)."""
-    return DemonstrationMessage.decode(payload).to_demonstration()
+def decode_demo(payload: bytes, task: str = DEFAULT_TASK) -> Demonstration | DemonstrationMessage:
+    """A demonstration message -> :class:`shared.dataset.Demonstration` (raises on bad input);
+    for a task with its own learner (door opening) the message itself, which it reads."""
+    msg = DemonstrationMessage.decode(payload)
+    if _has_learner(task):
+        return msg
+    return msg.to_demonstration()
+
+
+def _has_learner(task: str) -> bool:
+    try:
+        return tasks.get(task).learner is not None
+    except InputError:
+        return False
 
 
 class Demos:
@@ -148,10 +160,11 @@ class Worker(threading.Thread):
             else:
                 sequences = self.demos.get(request.task)
             upload = store_upload if (self.settings.upload and request.upload) else None
-            if request.dataset is None and not sequences and tasks.get(request.task).learner:
-                # nothing collected: the task's vendored demonstrations (door opening's)
+            if request.dataset is None and _has_learner(request.task):
+                # the task's own learner, on what was collected or else its vendored data
                 replies = run_vendored_job(
                     request.task, name=request.name, upload=upload, progress=progress,
+                    demonstrations=sequences or None,
                     run_evaluation=request.evaluate and self.settings.evaluate,
                     practice_seeds=None if request.practice is None else range(request.practice),
                 )  # fmt: skip
@@ -267,7 +280,7 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
                 task, len(done.sequence_ids), done.seed, len(demos.get(task)),
             )  # fmt: skip
         return
-    seq = decode_or_drop(decode_demo, payload, key, drops)
+    seq = decode_or_drop(lambda p: decode_demo(p, task), payload, key, drops)
     if seq is None:
         return
     if last.isdigit() and int(last) != seq.sequence_id:

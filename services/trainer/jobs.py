@@ -202,6 +202,7 @@ def run_vendored_job(
     upload: Uploader | None = None,
     progress: Progress = _no_progress,
     practice_seeds: range | None = None,
+    demonstrations: list | None = None,
 ) -> list[TrainReply]:
     """Train a task's learner on its vendored demonstrations (``Task.learner``): one reply
     per manifold it learns, the first the task's own (stored as ``name``, the others as
@@ -213,8 +214,11 @@ def run_vendored_job(
         raise ConstructionError(
             f"no dataset given and {task.name} has no vendored demonstrations", "dataset"
         )
-    progress("load", 0.0, f"the demonstrations in {task.demonstrations}")
-    kwargs = {} if practice_seeds is None else {"practice_seeds": practice_seeds}
+    where = f"{len(demonstrations)} collected" if demonstrations else str(task.demonstrations)
+    progress("load", 0.0, f"the demonstrations ({where})")
+    kwargs: dict = {} if practice_seeds is None else {"practice_seeds": practice_seeds}
+    if demonstrations:
+        kwargs["demonstrations"] = demonstrations
     learned = task.learner_function()(
         task, run_evaluation=run_evaluation, progress=progress, **kwargs
     )

@@ -39,10 +39,26 @@ class RecordRequest(Request):
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
     task: KeyChunk = DEFAULT_TASK
     out: str | None = Field(default=None, description="also write the dataset file here (.npz)")
-    source: Literal["scripted", "mcap"] = Field(
+    source: Literal["scripted", "mcap", "dapg"] = Field(
         default="scripted",
         description="scripted: the demonstrator drives physics; mcap: import the `mcap` files "
-        "(sensor_msgs/JointState, Shadow names; no physics needed)",
+        "(sensor_msgs/JointState, Shadow names; no physics needed); dapg: import the task's "
+        "vendored DAPG demonstrations (task door-opening)",
+    )
+    dapg: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*\.(pickle|pkl|npz)$",
+        max_length=128,
+        description="with source dapg: a file of the task's vendored demonstrations folder "
+        "(a name, not a path; default door-v0-human-demos.npz)",
+    )
+    replay: bool = Field(
+        default=False,
+        description="with source dapg: replay each demonstration's actions through physics "
+        "(hand `hand`) and keep the physics-corrected postures",
+    )
+    hand: KeyChunk | None = Field(
+        default=None, description="with replay: the physics to replay through (a door physics)"
     )
     mcap: Annotated[list[str], Field(max_length=100)] = Field(
         default_factory=list, description="with source mcap: MCAP files readable by the datasource"
@@ -62,6 +78,10 @@ class RecordRequest(Request):
             raise ValueError("source mcap needs the mcap files")
         if self.source == "scripted" and (self.mcap or self.mcap_radius_cm):
             raise ValueError("mcap and mcap_radius_cm need source mcap")
+        if (self.dapg or self.replay or self.hand) and self.source != "dapg":
+            raise ValueError("dapg, replay and hand need source dapg")
+        if self.replay and not self.hand:
+            raise ValueError("replay needs hand: the physics (of the task) to replay through")
         if len(self.mcap_radius_cm) not in (0, 1, len(self.mcap)):
             raise ValueError(f"mcap_radius_cm: one radius or one per file ({len(self.mcap)})")
         return self

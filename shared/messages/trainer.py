@@ -5,16 +5,16 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from shared.keys import DEFAULT_TASK
 from shared.messages.core import (
     FiniteFloat,
-    Joints,
     KeyChunk,
     ManifoldName,
     Message,
     MessageError,
+    Posture,
     Request,
 )
 
@@ -89,8 +89,12 @@ class DemonstrationMessage(Message):
     """
 
     sequence_id: Annotated[int, Field(ge=0)]
-    radius_cm: Annotated[FiniteFloat, Field(gt=0.0, le=100.0)]
-    postures: Annotated[list[Joints], Field(min_length=2, max_length=MAX_DEMO_POSTURES)]
+    radius_cm: Annotated[FiniteFloat, Field(gt=0.0, le=100.0)] | None = Field(
+        default=None, description="cap turning's parameter (required for that task)"
+    )
+    postures: Annotated[list[Posture], Field(min_length=2, max_length=MAX_DEMO_POSTURES)] = Field(
+        description="the task's joints per sample [rad] (24 cap turning, 28 door opening)"
+    )
     time_s: (
         Annotated[list[FiniteFloat], Field(min_length=2, max_length=MAX_DEMO_POSTURES)] | None
     ) = None
@@ -99,6 +103,28 @@ class DemonstrationMessage(Message):
     ) = None
     seed: int = 0
     source: str = "demo"
+    params: Annotated[dict[KeyChunk, FiniteFloat], Field(max_length=16)] = Field(
+        default_factory=dict,
+        description="the task's parameters by name (door opening: door_x, door_y, door_z [m])",
+    )
+    signals: Annotated[
+        dict[KeyChunk, Annotated[list[FiniteFloat], Field(max_length=MAX_DEMO_POSTURES)]],
+        Field(max_length=16),
+    ] = Field(
+        default_factory=dict,
+        description="per-sample task signals (door opening: hinge, latch [rad])",
+    )
+
+    @model_validator(mode="after")
+    def _same_lengths(self) -> DemonstrationMessage:
+        n = len(self.postures)
+        if len({len(q) for q in self.postures}) != 1:
+            raise ValueError("postures: every posture must have the same length")
+        for name, values in (("time_s", self.time_s), ("cap_angle", self.cap_angle),
+                             *((f"signals.{k}", v) for k, v in self.signals.items())):  # fmt: skip
+            if values is not None and len(values) != n:
+                raise ValueError(f"{name}: {len(values)} values for {n} postures")
+        return self
 
     @classmethod
     def from_demonstration(cls, seq: Demonstration) -> DemonstrationMessage:
@@ -117,6 +143,8 @@ class DemonstrationMessage(Message):
         """The :class:`shared.dataset.Demonstration` (raises MessageError where it is invalid)."""
         from shared.dataset import DatasetError, Demonstration
 
+        if self.radius_cm is None:
+            raise MessageError("radius_cm: required for a cap-turning demonstration")
         n = len(self.postures)
         try:
             return Demonstration(
