@@ -82,6 +82,11 @@ services:
   datasource:
     <<: *service
     command: ["python", "-m", "services.datasource"]
+    environment:
+      <<: *service-env
+      MM_DATA_DIR: /data  # `out` names in record requests land here
+    volumes:
+      - demos:/data
     depends_on:
       <<: *service-deps
       physics:
@@ -96,6 +101,9 @@ services:
     environment:
       <<: *service-env
       MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+      MM_DATA_DIR: /data  # `dataset` names in train requests are read from here
+    volumes:
+      - demos:/data:ro
     depends_on:
       <<: *service-deps
       store:
@@ -134,3 +142,4 @@ services:
 
 volumes:
   pgdata:
+  demos:

@@ -8,6 +8,7 @@ variable ``MM_<GROUP>_<FIELD>``. The defaults serve a single machine.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Annotated, Any, NoReturn, TypeVar
 
 from pydantic import Field, ValidationError, field_validator
@@ -69,6 +70,29 @@ class RouterSettings(MMSettings):
     lease_ms: int = Field(default=1000, ge=200, le=60_000)
 
     _split = field_validator("listen", mode="before")(_split_endpoints)
+
+
+class DataSettings(MMSettings):
+    """Where files named on the bus live (``MM_DATA_DIR``): a request's ``out`` or
+    ``dataset`` is a name inside this folder, never a path of its own."""
+
+    data_dir: Path = Field(default=Path("data"), description="folder of bus-named files")
+
+    def resolve(self, name: str, field: str) -> Path:
+        """The file ``name`` inside ``data_dir``; InputError naming ``field`` for an
+        absolute path, ``..``, or anything that would land outside it."""
+        parts = Path(name).parts
+        if not name or Path(name).is_absolute() or ".." in parts or "\\" in name:
+            raise InputError(
+                f"{field}: {name!r} is not a file name inside the data folder "
+                f"(MM_DATA_DIR={self.data_dir}): no absolute paths, no '..'",
+                field,
+            )
+        root = self.data_dir.resolve()
+        path = (root / name).resolve()
+        if root != path and root not in path.parents:  # e.g. through a symlink
+            raise InputError(f"{field}: {name!r} leads outside the data folder", field)
+        return path
 
 
 class StoreClientSettings(MMSettings):

@@ -31,7 +31,7 @@ from shared.messages.demos import (
     RecordRequest,
 )
 from shared.physics_client import PhysicsClient
-from shared.settings import BusSettings, load_or_fail
+from shared.settings import BusSettings, DataSettings, load_or_fail
 
 log = logging.getLogger("mm.datasource")
 
@@ -44,6 +44,8 @@ def handle_record(
 ) -> bytes:
     req = RecordRequest.parse(payload)
     t0 = time.perf_counter()
+    if req.out:
+        DataSettings().resolve(req.out, "out")  # refused before any work, not after it
     if req.source == "mcap":
         return _import_mcap(session, req, t0)
     if req.source == "dapg":
@@ -77,7 +79,7 @@ def handle_record(
     )
     if req.out:
         try:
-            dataset.save(req.out)
+            dataset.save(DataSettings().resolve(req.out, "out"))
         except (OSError, DatasetError) as exc:
             raise RequestError(f"cannot write {req.out}: {exc}", "out") from None
     summary = [
@@ -108,7 +110,9 @@ def _import_mcap(session: zenoh.Session, req: RecordRequest, t0: float) -> bytes
     recording (``mm/demos/<task>/<id>`` each, then ``done``)."""
     radii = req.mcap_radius_cm or [None]
     per_file = radii * len(req.mcap) if len(radii) == 1 else radii
-    dataset = mcap_import.import_mcap(req.mcap, per_file, req.samples, task=req.task)
+    data = DataSettings()
+    files = [str(data.resolve(f, f"mcap.{i}")) for i, f in enumerate(req.mcap)]
+    dataset = mcap_import.import_mcap(files, per_file, req.samples, task=req.task)
     for s in dataset.sequences:
         bus.put_json(
             session, keys.demo(req.task, s.sequence_id), DemonstrationMessage.from_demonstration(s)
@@ -118,7 +122,7 @@ def _import_mcap(session: zenoh.Session, req: RecordRequest, t0: float) -> bytes
     )
     if req.out:
         try:
-            dataset.save(req.out)
+            dataset.save(DataSettings().resolve(req.out, "out"))
         except (OSError, DatasetError) as exc:
             raise RequestError(f"cannot write {req.out}: {exc}", "out") from None
     summary = [

@@ -280,7 +280,7 @@ class Pipeline:
             try:
                 request = RecordRequest(
                     radii_cm=list(cfg.radii), sequences=cfg.sequences, seed=cfg.seed,
-                    task=TASK, out=str(path),
+                    task=TASK, out=path.name,  # a name in the data folder (MM_DATA_DIR)
                 )  # fmt: skip
                 raw = query(
                     self.system.session, keys.DATASOURCE_RECORD, request.encode(),
@@ -348,7 +348,7 @@ class Pipeline:
                 t0 = time.monotonic()
                 try:
                     request = TrainRequest(
-                        name=name, method=method, dataset=str(self.data / "dataset.npz"), task=TASK
+                        name=name, method=method, dataset="dataset.npz", task=TASK
                     )
                     raw = query(
                         self.system.session, keys.TRAINER_TRAIN, request.encode(), timeout_s=600

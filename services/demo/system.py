@@ -76,6 +76,7 @@ class DemoSystem:
             MM_STORE_URL=self.store_url,
             MM_STORE_PORT=str(self.store_port),
             MM_STORE_DATA_DIR=str(self.data_dir / "store"),
+            MM_DATA_DIR=str(self.data_dir),  # where the bus's `out` / `dataset` names live
             MM_CONTROLLER_TELEMETRY_DIR=str(self.telemetry_dir),
         )
         self.env = env

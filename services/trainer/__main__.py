@@ -43,7 +43,7 @@ from shared.keys import DEFAULT_TASK
 from shared.messages import RequestError
 from shared.messages.demos import DemosDone
 from shared.messages.trainer import DemonstrationMessage, TrainProgress, TrainRequest
-from shared.settings import BusSettings, load_or_fail
+from shared.settings import BusSettings, DataSettings, load_or_fail
 
 log = logging.getLogger("mm.trainer")
 
@@ -153,8 +153,9 @@ class Worker(threading.Thread):
         try:
             if request.dataset is not None:
                 progress("load", 0.0, f"loading {request.dataset}")
+                path = DataSettings().resolve(request.dataset, "dataset")
                 try:
-                    sequences: Dataset | list[Demonstration] = Dataset.load(request.dataset)
+                    sequences: Dataset | list[Demonstration] = Dataset.load(path)
                 except DatasetError as exc:
                     raise RequestError(str(exc), "dataset") from None
             else:

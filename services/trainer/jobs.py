@@ -24,6 +24,7 @@ from shared.construction import (
     validate,
 )
 from shared.dataset import Dataset, Demonstration
+from shared.errors import InputError
 from shared.evaluation import Evaluation, evaluate
 from shared.keys import DEFAULT_TASK
 from shared.manifold import Manifold
@@ -242,7 +243,7 @@ def run_vendored_job(
 
 def describe_error(exc: BaseException) -> tuple[str, str | None]:
     """(message, field) for an ErrorReply."""
-    if isinstance(exc, ConstructionError):
+    if isinstance(exc, InputError):  # ConstructionError, a refused path, ...
         return str(exc), exc.field
     return f"{type(exc).__name__}: {exc}", None
 

@@ -190,9 +190,10 @@ def test_the_service_imports_mcap_and_publishes_the_demonstrations(
     for seq in source.sequences:
         path = tmp_path / f"bag-{seq.sequence_id}.mcap"
         _foreign_mcap(path, seq.postures, seq.time_s)
-        paths.append(str(path))
+        paths.append(path.name)  # names in the data folder: paths from the bus are refused
     env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    env.update(MM_BUS_CONNECT=router_endpoint, MM_BUS_INSTANCE="mcap-import")
+    env.update(MM_BUS_CONNECT=router_endpoint, MM_BUS_INSTANCE="mcap-import",
+               MM_DATA_DIR=str(tmp_path))  # fmt: skip
     with (
         python_module("services.datasource", env=env) as service,
         bus.open_session(BusSettings(connect=[router_endpoint])) as session,
@@ -201,8 +202,11 @@ def test_the_service_imports_mcap_and_publishes_the_demonstrations(
         # its token is declared after its queryable: seen here, the queryable is routed too
         assert bus.wait_alive(session, "datasource", "mcap-import", timeout_s=10)
         sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(64))
-        bad = {"source": "mcap", "mcap": [str(tmp_path / "missing.mcap")], "mcap_radius_cm": [2.0]}
+        bad = {"source": "mcap", "mcap": ["missing.mcap"], "mcap_radius_cm": [2.0]}
         with pytest.raises(bus.BusError, match="missing.mcap: cannot read"):
+            bus.query(session, keys.DATASOURCE_RECORD, json.dumps(bad).encode())
+        bad["mcap"] = [str(tmp_path / paths[0])]
+        with pytest.raises(bus.BusError, match="mcap.0: .* not a file name inside"):
             bus.query(session, keys.DATASOURCE_RECORD, json.dumps(bad).encode())
         with pytest.raises(bus.BusError, match="one radius or one per file"):
             req = {"source": "mcap", "mcap": paths, "mcap_radius_cm": [2.0, 3.0, 3.5]}

@@ -134,10 +134,10 @@ def test_glove_replay_records_physics_corrected_postures(
 
 
 @contextmanager
-def _datasource(endpoint: str) -> Iterator[tuple[Proc, zenoh.Session]]:
+def _datasource(endpoint: str, **env: str) -> Iterator[tuple[Proc, zenoh.Session]]:
     """The datasource service and a client session, both on the test router."""
     with (
-        python_module("services.datasource", env=_env(endpoint)) as service,
+        python_module("services.datasource", env=_env(endpoint, **env)) as service,
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
         service.wait_for_line("datasource ready", timeout=60)
@@ -147,11 +147,16 @@ def _datasource(endpoint: str) -> Iterator[tuple[Proc, zenoh.Session]]:
 def test_service_publishes_the_sequences_it_records(
     physics: Proc, router_endpoint: str, tmp_path: Path
 ) -> None:
-    with _datasource(router_endpoint) as (service, session):
+    with _datasource(router_endpoint, MM_DATA_DIR=str(tmp_path)) as (service, session):
         sub = session.declare_subscriber(keys.DEMOS_ALL, zenoh.handlers.FifoChannel(256))
         with pytest.raises(bus.BusError, match="radii_cm"):
             bus.query(session, keys.DATASOURCE_RECORD, json.dumps({"radii_cm": [9.0]}).encode())
-        req = {"radii_cm": [2.5], "sequences": 2, "seed": 3, "out": str(tmp_path / "svc.npz")}
+        # paths from the bus are names in MM_DATA_DIR: refused before any recording
+        for out in (str(tmp_path / "svc.npz"), "../x.npz", "/tmp/x.npz"):
+            with pytest.raises(bus.BusError, match="out: .* not a file name inside the data"):
+                bus.query(session, keys.DATASOURCE_RECORD, json.dumps({"out": out}).encode())
+        assert not (tmp_path.parent / "x.npz").exists()
+        req = {"radii_cm": [2.5], "sequences": 2, "seed": 3, "out": "svc.npz"}
         reply = RecordReply.decode(
             bus.query(session, keys.DATASOURCE_RECORD, json.dumps(req).encode(), timeout_s=120)
         )

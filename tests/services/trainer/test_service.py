@@ -77,14 +77,15 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
     from shared.bus import wait_alive
     from shared.store_client import StoreClient
 
-    env = _env(MM_STORE_URL=store, MM_STORE_TOKEN="test-token", MM_BUS_INSTANCE="t1")
+    env = _env(MM_STORE_URL=store, MM_STORE_TOKEN="test-token", MM_BUS_INSTANCE="t1",
+               MM_DATA_DIR=str(dataset_file.parent))  # fmt: skip
     with python_module("services.trainer", env=env) as trainer:
         trainer.wait_for_line("trainer ready", timeout=60)
         assert wait_alive(bus_session, "trainer", "t1", timeout_s=10)
         progress = _Collector()
         # declared before the request on the same session: the router has it first
         sub = bus_session.declare_subscriber(keys.TRAINER_PROGRESS, progress)
-        request = {"name": "cap-test", "method": "paper", "dataset": str(dataset_file)}
+        request = {"name": "cap-test", "method": "paper", "dataset": dataset_file.name}
         reply, err = _get(bus_session, json.dumps(request).encode())
         assert err is None, err
         assert reply.name == "cap-test" and reply.version == 1 and reply.uploaded
@@ -123,7 +124,7 @@ def test_train_over_the_bus_and_store(router, bus_session, store, dataset_file):
 def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp_path):
     from shared.bus import wait_alive
 
-    env = _env(MM_TRAINER_UPLOAD="false", MM_BUS_INSTANCE="t2")
+    env = _env(MM_TRAINER_UPLOAD="false", MM_BUS_INSTANCE="t2", MM_DATA_DIR=str(tmp_path))
     with python_module("services.trainer", env=env) as trainer:
         trainer.wait_for_line("trainer ready", timeout=60)
         # the token is declared after the queryable: once it is seen, queries are routed
@@ -134,7 +135,10 @@ def test_bad_requests_demos_and_shutdown(router, bus_session, small_dataset, tmp
             (json.dumps({"name": "x", "colour": "red"}).encode(), "colour"),
             (json.dumps({"name": "x", "method": "magic"}).encode(), "method"),
             (json.dumps({"method": "paper"}).encode(), "name"),
+            (json.dumps({"name": "x", "dataset": "no.npz"}).encode(), "dataset"),
+            # paths from the bus are names in MM_DATA_DIR, never paths of their own
             (json.dumps({"name": "x", "dataset": str(tmp_path / "no.npz")}).encode(), "dataset"),
+            (json.dumps({"name": "x", "dataset": "../../etc/passwd"}).encode(), "dataset"),
             (json.dumps({"name": "x"}).encode(), "dataset"),  # no demos collected yet
         ]
         for payload, field in cases:
@@ -184,7 +188,7 @@ def test_sigterm_abandons_the_running_job_with_an_error_reply(router, bus_sessio
     from shared.synthetic import make_dataset
 
     path = make_dataset(seed=0).save(tmp_path / "default-like.npz")  # a job of several seconds
-    env = _env(MM_TRAINER_UPLOAD="false", MM_BUS_INSTANCE="t3")
+    env = _env(MM_TRAINER_UPLOAD="false", MM_BUS_INSTANCE="t3", MM_DATA_DIR=str(tmp_path))
     with python_module("services.trainer", env=env) as trainer:
         trainer.wait_for_line("trainer ready", timeout=60)
         assert wait_alive(bus_session, "trainer", "t3", timeout_s=10)
@@ -196,7 +200,7 @@ def test_sigterm_abandons_the_running_job_with_an_error_reply(router, bus_sessio
 
         sub = bus_session.declare_subscriber(keys.TRAINER_PROGRESS, on_progress)
         result: list = []
-        request = json.dumps({"name": "long", "method": "paper", "dataset": str(path)}).encode()
+        request = json.dumps({"name": "long", "method": "paper", "dataset": path.name}).encode()
         worker = threading.Thread(target=lambda: result.append(_get(bus_session, request)))
         worker.start()
         assert constructing.wait(30), "the job never started constructing"
