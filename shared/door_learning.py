@@ -377,6 +377,9 @@ def learn(
     human = build_manifold(prepared)
     metrics = {"train_time_s": time.perf_counter() - t0, "n_sequences": float(len(prepared))}
     if run_evaluation:
+        from shared.evaluation import loo_rms_deg  # the cap manifolds' measure, all 28 joints
+
+        metrics["loo_rms_deg"] = loo_rms_deg(human)
         metrics |= leave_one_demonstration_out(prepared, progress=progress)
         metrics["monotonic_time"] = monotonic_time(human, prepared)
     if not len(practice_seeds):
@@ -385,6 +388,7 @@ def learn(
     practised = practice(human, practice_seeds, progress=progress)
     manifold = build_manifold([*prepared, *practised])
     p_metrics = metrics | {
+        **({"loo_rms_deg": loo_rms_deg(manifold)} if run_evaluation else {}),
         "practice_episodes": float(len(practice_seeds)),
         "practice_successes": float(len(practised)),
         "practice_time_s": time.perf_counter() - t1,

@@ -53,13 +53,19 @@ def joint_index(name: str) -> int:
         ) from None
 
 
-def clamp_to_ranges(q: np.ndarray) -> np.ndarray:
-    """Clip a (..., 24) posture array to the joint ranges."""
+def _postures(q: object) -> np.ndarray:
+    """``q`` as a float array of postures in its last axis (ValueError otherwise)."""
     q = np.asarray(q, dtype=np.float64)
     if q.shape[-1] != N_JOINTS:
         raise ValueError(
             f"posture must have {N_JOINTS} joints in its last axis, got shape {q.shape}"
         )
+    return q
+
+
+def clamp_to_ranges(q: np.ndarray) -> np.ndarray:
+    """Clip a (..., 24) posture array to the joint ranges."""
+    q = _postures(q)
     return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
 
 
@@ -274,11 +280,7 @@ def from_shadow_name(name: str) -> str:
 
 def to_shadow(q: np.ndarray) -> np.ndarray:
     """(..., 24) postures in our convention -> Shadow's angles, same order [rad]."""
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1] != N_JOINTS:
-        raise ValueError(
-            f"posture must have {N_JOINTS} joints in its last axis, got shape {q.shape}"
-        )
+    q = _postures(q)
     return q * SHADOW_SIGNS
 
 

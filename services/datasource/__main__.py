@@ -13,6 +13,7 @@ import logging
 import sys
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -77,6 +78,18 @@ def handle_record(
         on_sequence=publish,
         task=req.task,
     )
+    return _complete(session, req, dataset, rec.summary_rows(dataset, recorded), req.seed, t0)
+
+
+def _complete(
+    session: zenoh.Session,
+    req: RecordRequest,
+    dataset: Any,
+    rows: list[dict],
+    seed: int | None,
+    t0: float,
+) -> bytes:
+    """Write the dataset if asked, publish ``done`` and build the reply of a recording."""
     if req.out:
         try:
             dataset.save(DataSettings().resolve(req.out, "out"))
@@ -91,12 +104,12 @@ def handle_record(
             turned_deg_mean=r["turned_deg_mean"],
             attempts=r["attempts"],
         )
-        for r in rec.summary_rows(dataset, recorded)
+        for r in rows
     ]
     done = DemosDone(
         task=req.task,
         sequence_ids=[s.sequence_id for s in dataset.sequences],
-        seed=req.seed,
+        seed=seed,
         demonstrator_version=dataset.demonstrator_version,
         summary=summary,
         out=req.out,
@@ -120,32 +133,8 @@ def _import_mcap(session: zenoh.Session, req: RecordRequest, t0: float) -> bytes
     log.info(
         "imported %d demonstrations from %d MCAP file(s)", len(dataset.sequences), len(req.mcap)
     )
-    if req.out:
-        try:
-            dataset.save(DataSettings().resolve(req.out, "out"))
-        except (OSError, DatasetError) as exc:
-            raise RequestError(f"cannot write {req.out}: {exc}", "out") from None
-    summary = [
-        RadiusSummary(
-            radius_cm=r["radius_cm"],
-            sequences=r["sequences"],
-            postures=r["postures"],
-            turned_deg_min=r["turned_deg_min"],
-            turned_deg_mean=r["turned_deg_mean"],
-            attempts=r["sequences"],
-        )
-        for r in dataset.summary()
-    ]
-    done = DemosDone(
-        task=req.task,
-        sequence_ids=[s.sequence_id for s in dataset.sequences],
-        seed=None,
-        demonstrator_version=dataset.demonstrator_version,
-        summary=summary,
-        out=req.out,
-    )
-    bus.put_json(session, keys.demos_done(req.task), done)
-    return RecordReply(**done.model_dump(), record_time_s=time.perf_counter() - t0).encode()
+    rows = [{**r, "attempts": r["sequences"]} for r in dataset.summary()]  # none redone
+    return _complete(session, req, dataset, rows, None, t0)
 
 
 def _import_dapg(
