@@ -143,7 +143,7 @@ def test_the_live_page_shows_the_hand_moving(
     assert changed.mean() > 0.01, f"nothing moved between t={t1} and t={t2} s"
     # what moved is the hand: most changed pixels are hand-coloured in one of the shots
     assert ((hand_a | hand_b) & changed).sum() > 0.5 * changed.sum()
-    assert t2 - t1 >= 1.0
+    assert t2 >= t1 + 1.0  # the same sum the page was waited on (4.6 - 3.6 < 1.0 in floats)
     assert plotted > 20, "the plots got no states"
     assert tasks.get(task).title in status
     if SHOTS:
