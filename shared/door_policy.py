@@ -40,7 +40,6 @@ class ManifoldDoorPolicy:
     gate: float = 0.02  # how far past an event's phase time may run ahead of it
 
     def __post_init__(self) -> None:
-        self.closed_loop = self.gated
         self.latch_phase = float(self.manifold.extra["latch_phase"])
         self.hinge_phase = float(self.manifold.extra["hinge_phase"])
 

@@ -115,5 +115,12 @@ class Proc:
         self.stop()
 
 
+def service_env(endpoint: str, **extra: str) -> dict[str, str]:
+    """This process's environment without any MM_* setting, connected to ``endpoint``,
+    plus ``extra``: what a service started by a test sees."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    return {**env, "MM_BUS_CONNECT": endpoint, **extra}
+
+
 def python_module(module: str, *args: str, env: dict[str, str] | None = None) -> Proc:
     return Proc([sys.executable, "-m", module, *args], env=env, name=module)

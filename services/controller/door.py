@@ -27,13 +27,12 @@ DAPG_OPEN_STEPS = 25
 
 
 class Policy(Protocol):
-    closed_loop: bool
-
     def start(self, state: HandState, steps: int) -> np.ndarray | None:
-        """Begin a trial; an open-loop policy returns all its targets here."""
+        """Begin a trial; an open-loop policy returns all its targets here (they are sent
+        in one step request), a closed-loop one None."""
 
     def target(self, state: HandState) -> np.ndarray:
-        """The next target from the current state (closed loop)."""
+        """The next target from the current state."""
 
 
 @dataclass
@@ -41,19 +40,22 @@ class PlanPolicy:
     """An open-loop plan of targets at the inferred door position."""
 
     plan: Callable[[np.ndarray, int], np.ndarray]
-    closed_loop: bool = False
 
     def start(self, state: HandState, steps: int) -> np.ndarray | None:
-        return np.asarray(self.plan(door_position(state), steps))
+        self._targets = np.asarray(self.plan(door_position(state), steps))
+        self._next = 0
+        return self._targets
 
     def target(self, state: HandState) -> np.ndarray:
-        raise NotImplementedError("open loop")
+        """The plan's next row, whatever the state (held at its end)."""
+        row = self._targets[min(self._next, len(self._targets) - 1)]
+        self._next += 1
+        return row
 
 
 @dataclass
 class BCPolicy:
     model: BehaviourCloning
-    closed_loop: bool = True
 
     def start(self, state: HandState, steps: int) -> np.ndarray | None:
         return None
@@ -123,8 +125,9 @@ def run_trial(
         for _ in range(steps):
             state = physics.step([policy.target(state)], door.FRAME_SKIP)[-1]
             states.append(state)
-    hinge = np.array([s.door.hinge for s in states])
-    opened = np.flatnonzero(hinge >= door.SUCCESS_HINGE_RAD)
+    task = door.SPEC  # its progress measure (the hinge) and its success rule
+    hinge = np.array([s.progress(task.progress_name) for s in states])
+    opened = np.flatnonzero(hinge >= task.success_progress)
     return Trial(
         seed=seed,
         door_pos=list(scene.door_pos),

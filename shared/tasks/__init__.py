@@ -100,9 +100,6 @@ class Task:
     def clamp(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self.joint_ranges[:, 0], self.joint_ranges[:, 1])
 
-    def succeeded(self, progress: float) -> bool:
-        return progress >= self.success_progress
-
     def sim_class(self) -> type:
         return _load(self.sim)
 

@@ -4,7 +4,6 @@ store (SQLite) and door physics (lockstep), the commands as subprocesses."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -13,25 +12,20 @@ from pathlib import Path
 import pytest
 
 from shared.tasks import door_opening as door
-from tests.utils import REPO, free_port, python_module
+from tests.utils import REPO, free_port, python_module, service_env
 
 pytestmark = pytest.mark.slow
-
-
-def _env(endpoint: str, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    return {**env, "MM_BUS_CONNECT": endpoint, **extra}
 
 
 @pytest.fixture(scope="module")
 def services(router_endpoint: str, tmp_path_factory) -> Iterator[dict[str, str]]:
     port = free_port()
     data = tmp_path_factory.mktemp("store")
-    store_env = _env(router_endpoint, MM_STORE_DATA_DIR=str(data), MM_STORE_PORT=str(port),
+    store_env = service_env(router_endpoint, MM_STORE_DATA_DIR=str(data), MM_STORE_PORT=str(port),
                      MM_STORE_BUS="false")  # fmt: skip
-    physics_env = _env(router_endpoint, MM_PHYSICS_HAND="door", MM_PHYSICS_TASK=door.TASK,
+    physics_env = service_env(router_endpoint, MM_PHYSICS_HAND="door", MM_PHYSICS_TASK=door.TASK,
                        MM_PHYSICS_CLOCK="lockstep", MM_BUS_INSTANCE="door-eval")  # fmt: skip
-    cap_env = _env(router_endpoint, MM_PHYSICS_HAND="capeval", MM_PHYSICS_CLOCK="lockstep",
+    cap_env = service_env(router_endpoint, MM_PHYSICS_HAND="capeval", MM_PHYSICS_CLOCK="lockstep",
                    MM_BUS_INSTANCE="cap-eval")  # fmt: skip
     with (
         python_module("services.store", env=store_env) as store,
@@ -41,7 +35,7 @@ def services(router_endpoint: str, tmp_path_factory) -> Iterator[dict[str, str]]
         for proc, line in ((store, "store ready"), (physics, "physics ready"),
                            (cap_physics, "physics ready")):  # fmt: skip
             proc.wait_for_line(line, timeout=60)
-        yield _env(router_endpoint, MM_STORE_URL=f"http://127.0.0.1:{port}")
+        yield service_env(router_endpoint, MM_STORE_URL=f"http://127.0.0.1:{port}")
         assert physics.alive(), physics.output[-2000:]
 
 

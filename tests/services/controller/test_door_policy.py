@@ -43,3 +43,14 @@ def test_time_waits_for_the_latch_and_the_hinge(manifold) -> None:
     assert policy.phase == held
     open_loop = ManifoldDoorPolicy(manifold, gated=False).start(start, 200)
     assert open_loop.shape == (200, 28)
+
+
+def test_an_open_loop_plan_is_sent_whole_or_row_by_row() -> None:
+    from services.controller.door import PlanPolicy
+
+    plan = PlanPolicy(lambda pos, steps: np.tile(pos, (steps, 1)) + np.arange(steps)[:, None])
+    start = _state(0.0, 0.0)
+    targets = plan.start(start, 3)
+    assert targets.shape == (3, 3)
+    rows = [plan.target(start) for _ in range(4)]  # the same rows in order, then held
+    np.testing.assert_array_equal(np.array(rows), np.vstack([targets, targets[-1:]]))

@@ -5,7 +5,6 @@ router, physics, datasource, trainer and store as processes."""
 from __future__ import annotations
 
 import json
-import os
 import threading
 from collections.abc import Iterator
 
@@ -17,15 +16,10 @@ from shared.messages.demos import DemosDone, RecordReply
 from shared.messages.trainer import DemonstrationMessage, TrainReply
 from shared.settings import BusSettings
 from shared.tasks import door_opening as door
-from tests.utils import Proc, free_port, python_module
+from tests.utils import Proc, free_port, python_module, service_env
 
 pytestmark = pytest.mark.slow
 DOOR_HAND = "dapgdoor"
-
-
-def _env(endpoint: str, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    return {**env, "MM_BUS_CONNECT": endpoint, **extra}
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +40,7 @@ def system(router_endpoint: str, tmp_path_factory) -> Iterator[dict[str, Proc]]:
     procs: dict[str, Proc] = {}
     try:
         for name, (module, _, env) in specs.items():
-            procs[name] = python_module(module, env=_env(router_endpoint, **env)).__enter__()
+            procs[name] = python_module(module, env=service_env(router_endpoint, **env)).__enter__()
         for name, (_, ready, _) in specs.items():
             procs[name].wait_for_line(ready, timeout=90)
         yield procs

@@ -8,7 +8,6 @@ ros2/common_interfaces to compute it).
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Iterator
@@ -24,7 +23,7 @@ from shared import hand_model as hm
 from shared import rmw_zenoh as rz
 from shared import ros2_msgs as rm
 from shared.messages import HandState, decode_joints
-from tests.utils import Proc, python_module
+from tests.utils import Proc, python_module, service_env
 
 pytestmark = pytest.mark.slow
 DOMAIN = 7
@@ -33,9 +32,7 @@ T = rm.typestore().types
 
 
 def _env(endpoint: str, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    env.update(MM_BUS_CONNECT=endpoint, MM_BUS_INSTANCE="ros2-test", **extra)
-    return env
+    return service_env(endpoint, **{"MM_BUS_INSTANCE": "ros2-test", **extra})
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from PIL import Image
 from shared import bus, keys, tasks
 from shared.messages import encode_joints
 from tests.services.viewer.browser import CHROMIUM, Browser
-from tests.utils import free_port, python_module
+from tests.utils import free_port, python_module, service_env
 
 pytestmark = [
     pytest.mark.slow,
@@ -33,9 +33,7 @@ SHOTS = os.environ.get("MM_TEST_LIVE_SCREENSHOTS")
 
 
 def _env(endpoint: str, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    env.update(MM_BUS_CONNECT=endpoint, MM_BUS_INSTANCE="viewer-test", **extra)
-    return env
+    return service_env(endpoint, **{"MM_BUS_INSTANCE": "viewer-test", **extra})
 
 
 @pytest.fixture
