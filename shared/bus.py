@@ -194,10 +194,14 @@ def json_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 def query(
-    session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 10.0
+    session: zenoh.Session,
+    key: str,
+    payload: bytes | None = None,
+    timeout_s: float = 10.0,
+    attachment: bytes | None = None,
 ) -> bytes:
     """One request/reply; raises BusError with the replier's error or on silence."""
-    replies = list(session.get(key, payload=payload, timeout=timeout_s))
+    replies = list(session.get(key, payload=payload, timeout=timeout_s, attachment=attachment))
     if not replies:
         raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
     reply = replies[0]
@@ -318,6 +322,10 @@ def query_payload(query: zenoh.Query) -> bytes | None:
     return query.payload.to_bytes() if query.payload is not None else None
 
 
+def query_attachment(query: zenoh.Query) -> bytes | None:
+    return query.attachment.to_bytes() if query.attachment is not None else None
+
+
 R = TypeVar("R", bound=Request)
 
 
@@ -343,24 +351,30 @@ def accept(
 def serve(
     queryable: Any,
     handler: Callable[[bytes | None], bytes],
-    encoding: str,
+    encoding: str | Callable[[bytes], str],
     name: str,
     on_exit: Callable[[], None] | None = None,
+    with_attachment: bool = False,
 ) -> threading.Thread:
     """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
-    the session closes: ``handler(payload) -> reply bytes``.
+    the session closes: ``handler(payload) -> reply bytes``
+    (``handler(payload, attachment)`` with ``with_attachment``).
 
     A refusal is an error reply, never a dead loop: an :class:`~shared.errors.InputError`
     (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
     says what failed, and an unexpected exception is logged with its traceback and
-    answered with its type. ``on_exit`` runs in the thread when it ends (e.g. to close
+    answered with its type. ``encoding`` may be a function of the reply bytes (a
+    queryable that answers JSON or a binary frame). ``on_exit`` runs in the thread when it ends (e.g. to close
     a GL context the thread owns).
     """
 
     def answer(query: zenoh.Query) -> None:
         with query:
             try:
-                reply = handler(query_payload(query))
+                if with_attachment:
+                    reply = handler(query_payload(query), query_attachment(query))  # type: ignore[call-arg]
+                else:
+                    reply = handler(query_payload(query))
             except InputError as exc:
                 log.warning("%s request refused: %s", name, exc)
                 reply_error(query, str(exc), exc.field)
@@ -371,7 +385,8 @@ def serve(
                 log.exception("%s request failed", name)
                 reply_error(query, f"{type(exc).__name__}: {exc}")
             else:
-                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(encoding))
+                enc = encoding(reply) if callable(encoding) else encoding
+                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(enc))
 
     def loop() -> None:
         try:

@@ -65,7 +65,7 @@ def physics(hand: str, op: str) -> str:
     return f"{ROOT}/physics/{_chunk(hand, 'hand')}/{op}"
 
 
-PHYSICS_OPS = frozenset({"reset", "info", "render", "step", "events"})
+PHYSICS_OPS = frozenset({"reset", "info", "render", "step", "events", "lease"})
 
 
 def physics_reset(hand: str = DEFAULT_HAND) -> str:
@@ -82,6 +82,10 @@ def physics_render(hand: str = DEFAULT_HAND) -> str:
 
 def physics_step(hand: str = DEFAULT_HAND) -> str:
     return physics(hand, "step")
+
+
+def physics_lease(hand: str = DEFAULT_HAND) -> str:
+    return physics(hand, "lease")
 
 
 def physics_events(hand: str = DEFAULT_HAND) -> str:

@@ -8,7 +8,10 @@ controller's in-process runners step it directly.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import threading
+from collections import OrderedDict
 from typing import Any
 
 import mujoco
@@ -34,6 +37,31 @@ _BAD_WARNINGS = [
 _MAX_ABS_QVEL = 1e4  # [rad/s] beyond this the state is treated as blown up
 _NOT_TOUCHING = FingertipContact(touching=False, force=0.0)  # shared: never mutated
 _NO_CONTACTS = dict.fromkeys(hm.FINGERTIPS, _NOT_TOUCHING)
+
+# Compiled scenes by their parameters (the seed only jitters the start posture, so it is
+# not part of the key). Compiling an MjSpec per reset made the service's RSS grow with
+# every reset (malloc keeps the freed model and spec memory fragmented across threads);
+# a reset to one of the last SCENE_CACHE_SIZE scenes allocates only a new MjData.
+# The model is never written after compilation, so sims may share it.
+SCENE_CACHE_SIZE = 8
+_scenes: OrderedDict[sc.SceneParams, sc.Scene] = OrderedDict()
+_scenes_lock = threading.Lock()
+
+
+def cached_scene(params: sc.SceneParams) -> sc.Scene:
+    """The compiled scene of ``params`` (its ``params`` carry the seed asked for)."""
+    key = dataclasses.replace(params, seed=None)
+    with _scenes_lock:
+        scene = _scenes.get(key)
+        if scene is not None:
+            _scenes.move_to_end(key)
+    if scene is None:
+        scene = sc.build_scene(key)
+        with _scenes_lock:
+            _scenes[key] = scene
+            while len(_scenes) > SCENE_CACHE_SIZE:
+                _scenes.popitem(last=False)
+    return dataclasses.replace(scene, params=params)
 
 
 class Blowup(OperationError):
@@ -96,7 +124,7 @@ class HandSim:
                 rng = np.random.default_rng(params.seed)
                 q0 = q0 + rng.normal(0.0, 0.01, hm.N_JOINTS)
         q0 = hm.couple_distal(hm.validate_posture(q0))
-        self.scene = sc.build_scene(params)
+        self.scene = cached_scene(params)
         self.request = ResetRequest.model_construct(**params.as_dict(), q=None)
         self.model = self.scene.model
         self.data = mujoco.MjData(self.model)
@@ -140,6 +168,50 @@ class HandSim:
             self._warnings = check_stable(d, self._warnings)
         except Blowup:
             self._warnings = int(d.warning.number[_BAD_WARNINGS].sum())
+            raise
+
+    def run(
+        self, targets: np.ndarray, n_steps: int, sample: np.ndarray | None = None
+    ) -> tuple[np.ndarray, list[HandState]]:
+        """Apply each row of ``targets`` (checked by the caller) for ``n_steps`` steps and
+        return the state after the rows in ``sample`` (default: every row) only.
+
+        The fast path of a ``step`` request: the controls of all rows are computed at
+        once, and no state is built for a row nobody reads. Same arithmetic as
+        ``set_target`` + ``step`` per row, so the same states (tested). Stability is
+        checked at every sampled row and at the end; raises :class:`Blowup`.
+        """
+        targets = np.asarray(targets, dtype=np.float64)
+        want = np.arange(len(targets)) if sample is None else np.asarray(sample, dtype=np.intp)
+        clamped = hm.clamp_to_ranges(targets)
+        # einsum (no BLAS): each row's controls do not depend on how many rows came along
+        controls = np.clip(
+            np.einsum("ij,kj->ik", clamped, hm.ACTUATION_MATRIX),
+            hm.ACTUATOR_RANGES[:, 0],
+            hm.ACTUATOR_RANGES[:, 1],
+        )
+        m, d, ids = self.model, self.data, self.scene.actuator_ids
+        step = mujoco.mj_step
+        states: list[HandState] = []
+        wanted = set(want.tolist())
+        for i in range(len(targets)):
+            d.ctrl[ids] = controls[i]
+            for _ in range(n_steps):
+                step(m, d)
+            if i in wanted:
+                self._check()
+                states.append(self.state())
+        self.steps += n_steps * len(targets)
+        if len(targets):
+            self.target, self._ctrl = clamped[-1].copy(), controls[-1].copy()
+            self._check()
+        return want, states
+
+    def _check(self) -> None:
+        try:
+            self._warnings = check_stable(self.data, self._warnings)
+        except Blowup:
+            self._warnings = int(self.data.warning.number[_BAD_WARNINGS].sum())
             raise
 
     def contacts(self) -> dict[str, FingertipContact]:

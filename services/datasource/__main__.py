@@ -52,7 +52,7 @@ def handle_record(
     if req.source == "dapg":
         return _import_dapg(session, settings, req, t0, stop)
     physics = PhysicsClient(session, settings.hand, settings.step_timeout_s, stop)
-    physics.check_lockstep()
+    physics.info()  # "start the physics service" if it is not there
 
     def publish(r: rec.Recorded) -> None:
         if stop is not None and stop.is_set():
@@ -68,16 +68,19 @@ def handle_record(
             s.turned_deg,
         )
 
-    dataset, recorded = rec.record_dataset(
-        physics,
-        req.radii_cm,
-        req.sequences,
-        req.seed,
-        settings.min_turn_deg,
-        settings.max_attempts,
-        on_sequence=publish,
-        task=req.task,
-    )
+    # The hand is ours for the recording, and its clock is: a lockstep lease stops a
+    # real-time physics, so the same seed gives the same bytes (docs/physics.md).
+    with physics.lease(rec.LEASE_HOLDER, settings.lease_ttl_s, lockstep=True):
+        dataset, recorded = rec.record_dataset(
+            physics,
+            req.radii_cm,
+            req.sequences,
+            req.seed,
+            settings.min_turn_deg,
+            settings.max_attempts,
+            on_sequence=publish,
+            task=req.task,
+        )
     return _complete(session, req, dataset, rec.summary_rows(dataset, recorded), req.seed, t0)
 
 
@@ -158,15 +161,18 @@ def _import_dapg(
         demos = dapg.load(path)
     except dapg.DapgError as exc:
         raise RequestError(str(exc), "dapg") from None
-    physics = None
     if req.replay:
         physics = PhysicsClient(session, req.hand, settings.step_timeout_s, stop)
-        info = physics.check_lockstep()
+        info = physics.info()
         if info.task.get("name") != task.name:
             raise RequestError(
                 f"hand: physics {req.hand} runs {info.task.get('name')}, not {task.name}", "hand"
             )
-    msgs = dapg_import.messages(demos, physics)  # all checked before any is published
+        with physics.lease(rec.LEASE_HOLDER, settings.lease_ttl_s, lockstep=True):
+            msgs = dapg_import.messages(demos, physics)  # all checked before any is published
+    else:
+        physics = None
+        msgs = dapg_import.messages(demos, None)
     for m in msgs:
         bus.put_json(session, keys.demo(task.name, m.sequence_id), m)
     log.info("imported %d DAPG demonstrations from %s%s", len(msgs), path.name,

@@ -150,32 +150,34 @@ def run(args: argparse.Namespace) -> int:
     try:
         with bus.open_session(load(BusSettings)) as session:
             physics = PhysicsClient(session, settings.hand, settings.step_timeout_s)
-            physics.check_lockstep()
-            if calibration is not None:
-                dataset = _replay(physics, logs, calibration, args)
-                rows = dataset.summary()
-            else:
-                total = len(args.radii) * args.sequences
+            physics.info()
+            lease = physics.lease(rec.LEASE_HOLDER, settings.lease_ttl_s, lockstep=True)
+            with lease:  # the hand and its clock are ours: reproducible (docs/physics.md)
+                if calibration is not None:
+                    dataset = _replay(physics, logs, calibration, args)
+                    rows = dataset.summary()
+                else:
+                    total = len(args.radii) * args.sequences
 
-                def progress(r: rec.Recorded) -> None:
-                    s = r.sequence
-                    print(
-                        f"[{s.sequence_id + 1}/{total}] r={s.radius_cm:.2f} cm: "
-                        f"{len(s)} postures, cap +{s.turned_deg:.1f} deg, "
-                        f"{len(r.attempts)} attempt(s), {r.seconds:.1f} s",
-                        flush=True,
+                    def progress(r: rec.Recorded) -> None:
+                        s = r.sequence
+                        print(
+                            f"[{s.sequence_id + 1}/{total}] r={s.radius_cm:.2f} cm: "
+                            f"{len(s)} postures, cap +{s.turned_deg:.1f} deg, "
+                            f"{len(r.attempts)} attempt(s), {r.seconds:.1f} s",
+                            flush=True,
+                        )
+
+                    dataset, recorded = rec.record_dataset(
+                        physics,
+                        args.radii,
+                        args.sequences,
+                        args.seed,
+                        settings.min_turn_deg,
+                        settings.max_attempts,
+                        on_sequence=progress,
                     )
-
-                dataset, recorded = rec.record_dataset(
-                    physics,
-                    args.radii,
-                    args.sequences,
-                    args.seed,
-                    settings.min_turn_deg,
-                    settings.max_attempts,
-                    on_sequence=progress,
-                )
-                rows = rec.summary_rows(dataset, recorded)
+                    rows = rec.summary_rows(dataset, recorded)
     except (bus.BusError, rec.RecordError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -25,15 +25,12 @@ class LocalPhysics:
             None if request.q is None else np.asarray(request.q),
         )
 
-    def step(self, targets: np.ndarray, n_steps: int) -> list[HandState]:
+    def step(
+        self, targets: np.ndarray, n_steps: int, sample: np.ndarray | None = None
+    ) -> list[HandState]:
         if self.sim is None:
             raise RuntimeError("reset() first")
         if len(targets) == 0:  # hold the last target (the step request's semantics)
             self.sim.step(n_steps)
-            return [self.sim.state()]
-        states = []
-        for q in targets:
-            self.sim.set_target(q)
-            self.sim.step(n_steps)
-            states.append(self.sim.state())
-        return states
+            return [self.sim.state()] if sample is None or len(sample) else []
+        return self.sim.run(np.asarray(targets), n_steps, sample)[1]

@@ -1,8 +1,8 @@
 """Recording demonstrations through the physics service (no transport here).
 
 The recorder resets the physics to the demonstration's cap, sends the lead-in
-and the cycle's targets as lockstep ``step`` requests, and keeps what the
-simulation reports: the **physics-corrected** 24 joint angles and the cap
+and the cycle's targets as lockstep ``step`` requests (asking back only the states
+it samples), and keeps what the simulation reports: the **physics-corrected** 24 joint angles and the cap
 angle, sampled to 30-45 postures per sequence as in the paper. A scripted
 demonstration that does not turn the cap by ``min_turn_deg`` is rejected and
 redone with the next attempt's seed.
@@ -28,7 +28,7 @@ log = logging.getLogger("mm.datasource")
 
 N_STEPS = 2  # physics steps per target (2 ms each: 250 Hz control)
 SAMPLES_RANGE = (30, 45)  # postures per sequence, as in the paper
-CHUNK = 500  # targets per step request
+LEASE_HOLDER = "datasource"  # how the physics lease names the recorder to others
 
 
 class RecordError(OperationError):
@@ -40,27 +40,25 @@ class Physics(Protocol):
 
     def reset(self, request: ResetRequest) -> object: ...
 
-    def step(self, targets: np.ndarray, n_steps: int) -> list[HandState]: ...
+    def step(
+        self, targets: np.ndarray, n_steps: int, sample: np.ndarray | None = None
+    ) -> list[HandState]: ...
 
 
-def run_targets(physics: Physics, targets: np.ndarray, n_steps: int = N_STEPS) -> list[HandState]:
-    """Send targets in chunks; one state per target."""
-    states: list[HandState] = []
-    for i in range(0, len(targets), CHUNK):
-        states += physics.step(targets[i : i + CHUNK], n_steps)
-    return states
+def sample_index(n_states: int, n_samples: int) -> np.ndarray:
+    """The evenly spaced states of a cycle that are kept (the first and the last among them)."""
+    return np.unique(np.round(np.linspace(0, n_states - 1, n_samples)).astype(int))
 
 
-def sample_states(
-    states: list[HandState], n_samples: int
+def run_sampled(
+    physics: Physics, targets: np.ndarray, n_samples: int, n_steps: int = N_STEPS
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Evenly spaced samples of a recorded cycle: (postures, time_s from 0, cap_angle from 0)."""
-    idx = np.unique(np.round(np.linspace(0, len(states) - 1, n_samples)).astype(int))
-    q = np.array([states[i].q for i in idx])
-    t0 = states[0].t
-    t = np.array([states[i].t - t0 for i in idx])
-    cap0 = states[0].cap_angle
-    cap = np.array([states[i].cap_angle - cap0 for i in idx])
+    """Drive the targets and keep only the sampled states (the physics builds and sends
+    no other): (postures, time_s from 0, cap_angle from 0)."""
+    states = physics.step(targets, n_steps, sample=sample_index(len(targets), n_samples))
+    q = np.array([s.q for s in states])
+    t = np.array([s.t - states[0].t for s in states])
+    cap = np.array([s.cap_angle - states[0].cap_angle for s in states])
     return q, t, cap
 
 
@@ -96,10 +94,9 @@ def record_scripted(
         physics.reset(ResetRequest(cap_radius_cm=radius_cm, seed=sub_seed))
         start = np.asarray(physics.step(np.empty((0, 24)), 1)[-1].q)
         d = demo.demonstration(radius_cm, sub_seed, start)
-        run_targets(physics, d.lead_in)
-        states = run_targets(physics, d.targets)
-        q, t, cap = sample_states(states, n_samples)
-        turned = float(np.degrees(states[-1].cap_angle - states[0].cap_angle))
+        physics.step(d.lead_in, N_STEPS, sample=np.zeros(0, dtype=int))
+        q, t, cap = run_sampled(physics, d.targets, n_samples)
+        turned = float(np.degrees(cap[-1]))
         ok = turned >= min_turn_deg
         attempts.append(Attempt(sub_seed, turned, ok))
         if ok:
@@ -174,9 +171,8 @@ def replay_targets(
     start = np.asarray(physics.step(np.empty((0, 24)), 1)[-1].q)
     m = max(2, round(demo.LEAD_IN_S * demo.CONTROL_RATE_HZ))
     s = np.linspace(0.0, 1.0, m)[:, None]
-    run_targets(physics, (1 - s) * start[None, :] + s * targets[0][None, :])
-    states = run_targets(physics, targets)
-    q, t, cap = sample_states(states, n_samples or len(states))
+    physics.step((1 - s) * start[None, :] + s * targets[0][None, :], N_STEPS, sample=[])
+    q, t, cap = run_sampled(physics, targets, n_samples or len(targets))
     return Demonstration(
         sequence_id=sequence_id,
         radius_cm=float(radius_cm),

@@ -17,7 +17,14 @@ class DatasourceSettings(MMSettings):
     hand: str = Field(
         default="rh",
         pattern=keys.CHUNK_PATTERN,
-        description="physics hand id to drive (run that physics service with MM_PHYSICS_CLOCK=lockstep)",
+        description="physics hand id to drive (a recording takes its lease and holds "
+        "its clock in lockstep)",
+    )
+    lease_ttl_s: float = Field(
+        default=30.0,
+        gt=0.0,
+        le=600.0,
+        description="the physics lease lapses this long after the recording's last request",
     )
     min_turn_deg: float = Field(
         default=3.0, ge=0.0, description="a demonstration that turns the cap less is redone"

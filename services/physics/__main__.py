@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import queue
 import sys
 import threading
 from collections.abc import Callable
@@ -27,11 +28,14 @@ from shared.bus import (
     declare_alive,
     json_publisher,
     open_session_or_fail,
+    query_payload,
+    reply_error,
     serve,
     shutdown_on_signals,
 )
 from shared.errors import InputError
-from shared.messages import ENCODING_JSON, ENCODING_PNG
+from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ENCODING_PNG
+from shared.messages.physics import decode_attachment, is_frame
 from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.physics")
@@ -50,7 +54,9 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
             event_pub = json_publisher(session, keys.physics_events(hand))
             try:
                 core = PhysicsCore(
-                    settings, publish_state=state_pub.put, publish_event=event_pub.put
+                    settings,
+                    publish_state=lambda b, a: state_pub.put(b, attachment=a),
+                    publish_event=event_pub.put,
                 )
             except InputError as exc:
                 log.error("%s", exc)
@@ -60,13 +66,21 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
             # and a bad payload never displaces a good target still waiting to
             # be applied (which a RingChannel(1) of raw samples would do).
             session.declare_subscriber(
-                keys.hand_target(hand), lambda sample: core.on_target(sample.payload.to_bytes())
+                keys.hand_target(hand), lambda sample: _on_target(core, sample)
             )
-            handlers: dict[str, tuple[Callable[[bytes | None], bytes], str]] = {
-                "reset": (core.handle_reset, ENCODING_JSON),
-                "info": (core.handle_info, ENCODING_JSON),
-                "step": (core.handle_step, ENCODING_JSON),
-                "render": (core.handle_render, ENCODING_PNG),
+
+            def leased(handle: Callable[[bytes | None, str | None], bytes]) -> Callable:
+                # the lease token travels as the query's attachment (docs/physics.md)
+                return lambda payload, attachment: handle(payload, decode_attachment(attachment)[0])
+
+            def step_encoding(reply: bytes) -> str:
+                return ENCODING_JOINTS if is_frame(reply) else ENCODING_JSON
+
+            handlers: dict[str, tuple[Callable, str | Callable[[bytes], str], bool]] = {
+                "reset": (leased(core.handle_reset), ENCODING_JSON, True),
+                "info": (core.handle_info, ENCODING_JSON, False),
+                "step": (leased(core.handle_step), step_encoding, True),
+                "lease": (leased(core.handle_lease), ENCODING_JSON, True),
             }
             threads = [
                 serve(
@@ -76,10 +90,11 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                     handler,
                     encoding,
                     f"physics-{op}",
-                    on_exit=core.close_renderer if op == "render" else None,
+                    with_attachment=attachment,
                 )
-                for op, (handler, encoding) in handlers.items()
+                for op, (handler, encoding, attachment) in handlers.items()
             ]
+            threads.append(_serve_renders(session, core, settings.render_queue))
 
             token = declare_alive(session, "physics", bus.instance)
             core._event("ready", f"physics {hand} ready ({settings.clock} clock)")
@@ -103,10 +118,63 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                     stop.wait()
             finally:
                 token.undeclare()
+            threads[-1].stop()  # the render loop (its queue is ours, not a Zenoh channel)
         for t in threads:  # the closed session ended their channels
             t.join(timeout=2)
     log.info("physics stopped")
     return 0
+
+
+def _on_target(core: PhysicsCore, sample: zenoh.Sample) -> None:
+    raw = sample.attachment.to_bytes() if sample.attachment is not None else None
+    lease, seq = decode_attachment(raw)
+    core.on_target(sample.payload.to_bytes(), lease=lease, seq=seq)
+
+
+def _serve_renders(session: zenoh.Session, core: PhysicsCore, limit: int) -> threading.Thread:
+    """Renders one at a time in their own thread (it owns the GL context), at most
+    ``limit`` waiting: a render asked beyond that is answered "render busy" at once
+    instead of queueing behind seconds of work."""
+    waiting: queue.Queue[zenoh.Query | None] = queue.Queue()
+    slots = threading.BoundedSemaphore(limit)
+
+    def on_query(query: zenoh.Query) -> None:
+        if not slots.acquire(blocking=False):
+            core.busy_renders += 1
+            reply_error(query, f"render busy: {limit} renders are waiting; retry later")
+            query.drop()
+            return
+        waiting.put(query)
+
+    def answer(query: zenoh.Query) -> None:
+        try:
+            png = core.handle_render(query_payload(query))
+        except InputError as exc:
+            reply_error(query, str(exc), exc.field)
+        except Exception as exc:  # noqa: BLE001 - reply, log, keep serving
+            log.exception("render failed")
+            reply_error(query, f"{type(exc).__name__}: {exc}")
+        else:
+            query.reply(query.key_expr, png, encoding=zenoh.Encoding(ENCODING_PNG))
+        finally:
+            query.drop()
+
+    def loop() -> None:
+        try:
+            while (query := waiting.get()) is not None:
+                try:
+                    answer(query)
+                finally:
+                    slots.release()
+        finally:
+            core.close_renderer()
+
+    queryable = session.declare_queryable(keys.physics_render(core.settings.hand), on_query)
+    thread = threading.Thread(target=loop, name="physics-render", daemon=True)
+    thread.start()
+    thread.stop = lambda: waiting.put(None)  # type: ignore[attr-defined]
+    thread.queryable = queryable  # type: ignore[attr-defined]  # kept alive with the thread
+    return thread
 
 
 def _run_viewer(core: PhysicsCore, stop: threading.Event) -> None:

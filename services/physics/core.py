@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from services.physics.lease import HandBusy, Lease, LeaseBook
 from services.physics.settings import PhysicsSettings
 from shared import hand_model as hm
 from shared import tasks
@@ -45,7 +46,14 @@ from shared.messages import (
     StepRequest,
     decode_joints_any,
 )
-from shared.messages.physics import ClockStats
+from shared.messages.physics import (
+    ClockStats,
+    LeaseRequest,
+    decode_step_request,
+    encode_attachment,
+    encode_states,
+    is_frame,
+)
 from shared.sim import Blowup
 
 log = logging.getLogger("mm.physics")
@@ -79,14 +87,15 @@ class PhysicsCore:
 
     Args:
         settings: the service settings.
-        publish_state: called with the JSON bytes of each state to publish.
+        publish_state: called with the JSON bytes of each state to publish and its
+            attachment (``seq=<n>`` of the target applied before it, or None).
         publish_event: called with the JSON bytes of each event.
     """
 
     def __init__(
         self,
         settings: PhysicsSettings,
-        publish_state: Callable[[bytes], None] = lambda _b: None,
+        publish_state: Callable[[bytes, bytes | None], None] = lambda _b, _a: None,
         publish_event: Callable[[bytes], None] = lambda _b: None,
     ) -> None:
         self.settings = settings
@@ -110,19 +119,42 @@ class PhysicsCore:
         self._reanchor = True
         self._pending_lock = threading.Lock()
         self._pending: np.ndarray | None = None
+        self._pending_seq: int | None = None
+        self.leases = LeaseBook(on_change=self._lease_changed)
+        self._target_lo = self.task.joint_ranges[:, 0] - tasks.TARGET_RANGE_TOLERANCE
+        self._target_hi = self.task.joint_ranges[:, 1] + tasks.TARGET_RANGE_TOLERANCE
+        self.foreign_targets = 0
+        self.refused_requests = 0
+        self.busy_renders = 0
         self._last_target_wall: float | None = None
         self._holding = False
         self._renderer = None  # created in the render thread (GL contexts are per thread)
 
     # --- targets --------------------------------------------------------------------------
-    def on_target(self, payload: bytes, where: str = "target") -> bool:
+    def on_target(
+        self,
+        payload: bytes,
+        where: str = "target",
+        lease: str | None = None,
+        seq: int | None = None,
+    ) -> bool:
         """Validate a raw or JSON target and keep it as the pending target.
 
         Safe to call from a Zenoh callback: it never blocks on the simulation
         lock (the stepping thread applies the pending target at its next
         period). A bad payload is logged and counted, and the previous good
-        target stays in force.
+        target stays in force. While another client holds the lease, the
+        target is dropped and counted (``info.foreign_targets``).
         """
+        if not self.leases.allows(lease):
+            with self._pending_lock:
+                self.foreign_targets += 1
+                n = self.foreign_targets
+            if n <= 5 or n % 1000 == 0:
+                holder = self.leases.current()
+                log.warning("dropped target %d from a client without the lease (held by %s)",
+                            n, holder.holder if holder else "nobody")  # fmt: skip
+            return False
         try:
             q = self.task.check_target(decode_joints_any(payload, self.task.posture_dim))
         except (MessageError, ValueError) as exc:
@@ -132,7 +164,7 @@ class PhysicsCore:
             self._reject(where, f"{type(exc).__name__}: {exc}")
             return False
         with self._pending_lock:
-            self._pending = q
+            self._pending, self._pending_seq = q, seq
             self._last_target_wall = time.monotonic()
         return True
 
@@ -143,15 +175,17 @@ class PhysicsCore:
         if n <= 5 or n % 100 == 0:
             log.warning("rejected %s (%d so far): %s", where, n, reason)
 
-    def _apply_pending(self) -> None:
-        """Apply the newest good target (caller holds the simulation lock)."""
+    def _apply_pending(self) -> int | None:
+        """Apply the newest good target (caller holds the simulation lock); its seq."""
         with self._pending_lock:
             q, self._pending = self._pending, None
+            seq, self._pending_seq = self._pending_seq, None
         if q is not None:
             self.sim.set_target(q)
             if self._holding:
                 self._holding = False
                 self._event("resumed", "targets resumed; watchdog released")
+        return seq if q is not None else None
 
     # --- stepping -------------------------------------------------------------------------
     def _step(self, n: int) -> bool:
@@ -160,13 +194,17 @@ class PhysicsCore:
             self.sim.step(n)
             return False
         except Blowup as exc:
-            self.blowups += 1
-            t = self.sim.time
-            log.error("numerical blow-up: %s; resetting the scene", exc)
-            self.sim.reset_to(self.sim.request)
-            self._event("blowup", f"{exc}; scene reset", detail={"t_blowup": t})
-            self._reanchor = True
+            self._recover(exc)
             return True
+
+    def _recover(self, exc: Blowup) -> None:
+        """Reset the scene after a blow-up (caller holds the lock)."""
+        self.blowups += 1
+        t = self.sim.time
+        log.error("numerical blow-up: %s; resetting the scene", exc)
+        self.sim.reset_to(self.sim.request)
+        self._event("blowup", f"{exc}; scene reset", detail={"t_blowup": t})
+        self._reanchor = True
 
     def _watchdog(self) -> None:
         limit = self.settings.watchdog_s
@@ -181,11 +219,11 @@ class PhysicsCore:
     def tick(self) -> HandState:
         """One state period of the real-time clock (target, watchdog, steps, state)."""
         with self.lock:
-            self._apply_pending()
+            seq = self._apply_pending()
             self._watchdog()
             self._step(self.control_steps)
             state = self.sim.state()
-        self.publish_state(state.encode())
+        self.publish_state(state.encode(), None if seq is None else encode_attachment(seq=seq))
         self.meter.published += 1
         return state
 
@@ -197,6 +235,11 @@ class PhysicsCore:
         next_report = time.monotonic() + report
         self.meter = ClockMeter(window_sim=self.sim.time)
         while not stop.is_set():
+            if self.leases.lockstep():
+                # a lockstep lease holds the clock: time moves only on its steps
+                self._reanchor = True
+                stop.wait(0.005)
+                continue
             if self._reanchor:
                 anchor_wall, anchor_sim = time.monotonic(), self.sim.time
                 self._reanchor = False
@@ -232,8 +275,33 @@ class PhysicsCore:
                 )
 
     # --- requests (each returns reply bytes or raises RequestError) --------------------------
-    def handle_reset(self, payload: bytes | None) -> bytes:
+    def _admit(self, lease: str | None) -> None:
+        try:
+            self.leases.check(lease)
+        except HandBusy:
+            self.refused_requests += 1
+            raise
+
+    def handle_lease(self, payload: bytes | None, _lease: str | None = None) -> bytes:
+        req = LeaseRequest.parse(payload)
+        # under the simulation lock: a lockstep grant waits for a running tick to end,
+        # so after the reply the real-time clock does not move again until release
+        with self.lock:
+            return self.leases.handle(req).encode()
+
+    def _lease_changed(self, what: str, lease: Lease) -> None:
+        self._reanchor = True
+        with self._pending_lock:
+            self._pending = None  # a target from before the change is not the new holder's
+            self._last_target_wall = None
+        clock = " (real-time clock held: lockstep)" if lease.lockstep else ""
+        log.info("lease %s: %s%s", what, lease.holder, clock)
+        self._event("lease", f"lease {what}: {lease.holder}{clock}",
+                    detail={"what": what, "holder": lease.holder, "lockstep": lease.lockstep})  # fmt: skip
+
+    def handle_reset(self, payload: bytes | None, lease: str | None = None) -> bytes:
         req = self.reset_request.parse(payload)
+        self._admit(lease)
         with self.lock:
             before = self.sim.time
             try:
@@ -266,6 +334,7 @@ class PhysicsCore:
             target = [float(v) for v in self.sim.target]
             timestep = float(self.sim.model.opt.timestep)
         shadow = tuple(self.task.joint_names) == hm.JOINT_NAMES
+        lease = self.leases.current()
         return PhysicsInfo(
             hand=s.hand,
             task=self.task.describe(),
@@ -293,30 +362,91 @@ class PhysicsCore:
             target=target,
             rejected_targets=sum(self.rejected.values()),
             blowups=self.blowups,
+            lease=None if lease is None else lease.info(time.monotonic(), with_token=False),
+            foreign_targets=self.foreign_targets,
+            refused_requests=self.refused_requests,
+            busy_renders=self.busy_renders,
         )
 
-    def handle_step(self, payload: bytes | None) -> bytes:
-        req = StepRequest.parse(payload)
-        targets = []
-        for i, q in enumerate(req.targets):
-            try:
-                targets.append(self.task.check_target(q))
-            except ValueError as exc:
-                raise RequestError(f"targets.{i}: {exc}", f"targets.{i}") from None
-        states = []
+    def handle_step(self, payload: bytes | None, lease: str | None = None) -> bytes:
+        """Advance under the request's targets (JSON or a binary frame); reply the states
+        after the targets in ``sample`` (all by default), as JSON or a binary frame."""
+        dim = self.task.posture_dim
+        if is_frame(payload):
+            req, rows = decode_step_request(payload, dim)
+        else:
+            req = StepRequest.parse(payload)
+            for i, q in enumerate(req.targets):
+                if len(q) != dim:
+                    self._refuse_target(i, q)
+            rows = np.asarray(req.targets, dtype=np.float64).reshape(len(req.targets), dim)
+        self._check_targets(rows)
+        self._admit(lease)
+        sample = None if req.sample is None else np.asarray(req.sample, dtype=np.intp)
         blew = False
         with self.lock:
-            if not req.targets:
+            if len(rows):
+                index, states, blew = self._run(rows, req.n_steps, sample)
+            else:
                 self._apply_pending()
-            for q in targets or [None]:
-                if q is not None:
-                    self.sim.set_target(q)
-                blew = self._step(req.n_steps) or blew
-                states.append(self.sim.state())
+                blew = self._step(req.n_steps)
+                index, states = np.zeros(1, dtype=np.intp), [self.sim.state()]
+                if sample is not None and not len(sample):
+                    index, states = index[:0], []
             self._reanchor = True
-        if self.settings.clock == "lockstep":
-            self.publish_state(states[-1].encode())
-        return StepReply(states=states, blowup=blew).encode()
+            publish = self.settings.clock == "lockstep" or self.leases.lockstep()
+            if publish:  # the state topic follows a lockstep clock (one state per request)
+                at_end = states and int(index[-1]) == max(len(rows) - 1, 0)
+                last = states[-1] if at_end else self.sim.state()
+        if publish:
+            self.publish_state(last.encode(), None)
+        index_list = None if req.sample is None else [int(i) for i in index]
+        if req.encoding == "binary":
+            return encode_states(states, index_list, blew)
+        return StepReply(states=states, blowup=blew, index=index_list).encode()
+
+    def _check_targets(self, rows: np.ndarray) -> None:
+        """All rows at once; the first bad one is refused with the task's own reason."""
+        if not len(rows):
+            return
+        lo = self._target_lo
+        hi = self._target_hi
+        ok = np.all(np.isfinite(rows), axis=1) & np.all((rows >= lo) & (rows <= hi), axis=1)
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            self._refuse_target(i, rows[i])
+
+    def _refuse_target(self, i: int, q: object) -> None:
+        try:
+            self.task.check_target(q)
+        except ValueError as exc:
+            raise RequestError(f"targets.{i}: {exc}", f"targets.{i}") from None
+        raise RequestError(f"targets.{i}: not a target of {self.task.name}", f"targets.{i}")
+
+    def _run(
+        self, rows: np.ndarray, n_steps: int, sample: np.ndarray | None
+    ) -> tuple[np.ndarray, list[HandState], bool]:
+        """The rows through the task's batch runner (caller holds the lock); a blow-up
+        resets the scene and ends the request."""
+        run = getattr(self.sim, "run", None)
+        if run is None:  # a task simulation without a batch runner: one row at a time
+            want = np.arange(len(rows)) if sample is None else sample
+            wanted, states, blew = set(want.tolist()), [], False
+            for i, q in enumerate(rows):
+                self.sim.set_target(q)
+                blew = self._step(n_steps) or blew
+                if i in wanted:
+                    states.append(self.sim.state())
+            return want, states, blew
+        try:
+            index, states = run(rows, n_steps, sample)
+            return index, states, False
+        except Blowup as exc:
+            # the request ends here; its reply has the state after the recovery reset
+            self._recover(exc)
+            if sample is not None and not len(sample):
+                return sample, [], True
+            return np.array([len(rows) - 1]), [self.sim.state()], True
 
     def handle_render(self, payload: bytes | None) -> bytes:
         """PNG of the current state; call from one thread only (it owns the GL context)."""

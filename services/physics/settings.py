@@ -46,6 +46,9 @@ class PhysicsSettings(MMSettings):
         le=3600.0,
         description="hold the posture when no target arrived for this long [wall s]; 0 = off",
     )
+    render_queue: int = Field(
+        default=4, ge=1, le=64, description="renders waiting at most; more are answered busy"
+    )
     report_s: float = Field(default=10.0, gt=0.0, description="clock statistics log interval")
     max_lag_s: float = Field(
         default=0.1, gt=0.0, description="falling this far behind counts an overrun [wall s]"

@@ -6,12 +6,24 @@ Units: angles [rad], times [s], forces [N], torques [N m], lengths as named
 
 from __future__ import annotations
 
+import json
+import struct
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator
+import numpy as np
+from pydantic import Field, field_validator, model_validator
 
 from shared.hand_model import FINGERTIPS
-from shared.messages.core import FiniteFloat, Joints, KeyChunk, Message, Posture, Request
+from shared.messages.core import (
+    FiniteFloat,
+    Joints,
+    KeyChunk,
+    Message,
+    MessageError,
+    Posture,
+    Request,
+    RequestError,
+)
 from shared.tasks.cap_turning import (
     CAP_HEIGHT_CM_RANGE,
     CAP_RADIUS_CM_RANGE,
@@ -154,6 +166,73 @@ ResetRequest.reply = SceneDescription  # type: ignore[attr-defined]
 DoorResetRequest.reply = DoorScene  # type: ignore[attr-defined]
 
 
+# --- the lease ------------------------------------------------------------------------------
+MAX_LEASE_TTL_S = 600.0
+#: the Zenoh attachment of a reset/step query or a target put that carries a lease token
+LEASE_ATTACHMENT = "lease"
+
+
+def encode_attachment(lease: str | None = None, seq: int | None = None) -> bytes | None:
+    """The Zenoh attachment of a query or put: ``lease=<token>&seq=<n>`` (both optional).
+
+    ``lease`` proves the sender holds the hand; ``seq`` numbers a target, and the state
+    published after physics applied it carries ``seq=<n>`` back (round-trip timing).
+    """
+    parts = [f"{k}={v}" for k, v in (("lease", lease), ("seq", seq)) if v is not None]
+    return "&".join(parts).encode() if parts else None
+
+
+def decode_attachment(raw: bytes | None) -> tuple[str | None, int | None]:
+    """(lease token, seq) of an attachment; anything unreadable counts as absent."""
+    if not raw or len(raw) > 256:
+        return None, None
+    lease = seq = None
+    for part in raw.decode(errors="replace").split("&"):
+        name, _, value = part.partition("=")
+        if name == "lease" and value:
+            lease = value
+        elif name == "seq" and value.isdigit():
+            seq = int(value)
+    return lease, seq
+
+
+class LeaseRequest(Request):
+    """``mm/physics/<hand>/lease``: take, renew or give back the hand.
+
+    ``acquire`` grants an exclusive lease unless another client holds one (then the
+    error reply says "hand busy, held by <holder>"); while it is held, reset, step and
+    targets are accepted only with its ``token`` (the query's or put's Zenoh attachment).
+    Every accepted request renews it; it expires ``ttl_s`` after the last one.
+    ``lockstep`` also stops the real-time clock while the lease is held: time then
+    advances only on the holder's ``step`` requests (reproducible recording).
+    """
+
+    op: Literal["acquire", "renew", "release"]
+    holder: KeyChunk = Field(description="who asks (a service name), shown to others")
+    token: str | None = Field(
+        default=None, max_length=64, description="the lease to renew or release"
+    )
+    ttl_s: Annotated[FiniteFloat, Field(gt=0.0, le=MAX_LEASE_TTL_S)] = 10.0
+    lockstep: bool = False
+
+    @model_validator(mode="after")
+    def _token_when_held(self) -> LeaseRequest:
+        if self.op != "acquire" and not self.token:
+            raise ValueError(f"token: {self.op} needs the token acquire returned")
+        return self
+
+
+class LeaseInfo(Message):
+    """Reply of ``lease`` (and ``info.lease``)."""
+
+    holder: str
+    token: str | None = Field(description="only in the reply to the holder")
+    lockstep: bool
+    ttl_s: FiniteFloat
+    expires_in_s: FiniteFloat
+    released: bool = False
+
+
 # --- info ---------------------------------------------------------------------------------
 class ClockStats(Message):
     clock: Literal["realtime", "lockstep"]
@@ -192,6 +271,16 @@ class PhysicsInfo(Message):
     target: Posture = Field(description="the target in force [rad] (clamped to ranges)")
     rejected_targets: int = Field(description="target payloads refused since start")
     blowups: int = Field(description="numerical blow-ups recovered from since start")
+    lease: LeaseInfo | None = Field(
+        default=None, description="who holds the hand now (none: anyone may drive it)"
+    )
+    foreign_targets: int = Field(
+        default=0, description="targets dropped because another client held the lease"
+    )
+    refused_requests: int = Field(
+        default=0, description="reset/step requests refused because another client held the lease"
+    )
+    busy_renders: int = Field(default=0, description="render requests refused: queue full")
 
 
 # --- render ---------------------------------------------------------------------------------
@@ -220,6 +309,26 @@ class StepRequest(Request):
     n_steps: Annotated[int, Field(ge=0, le=MAX_STEPS_PER_TARGET)] = Field(
         default=2, description="steps per target; 0 with no targets: the current state"
     )
+    sample: (
+        Annotated[list[Annotated[int, Field(ge=0)]], Field(max_length=MAX_STEP_TARGETS)] | None
+    ) = Field(
+        default=None,
+        description="reply only the states after these targets (indices, increasing); "
+        "default: after every target",
+    )
+    encoding: Literal["json", "binary"] = Field(
+        default="json", description="binary: the reply is a state frame (docs/messages.md)"
+    )
+
+    @model_validator(mode="after")
+    def _sample_in_range(self) -> StepRequest:
+        if self.sample is not None:
+            n = max(len(self.targets), 1)
+            if any(b <= a for a, b in zip(self.sample, self.sample[1:], strict=False)):
+                raise ValueError("sample: indices must be strictly increasing")
+            if self.sample and self.sample[-1] >= n:
+                raise ValueError(f"sample: index {self.sample[-1]} is not below {n} (targets)")
+        return self
 
 
 class StepReply(Message):
@@ -227,13 +336,171 @@ class StepReply(Message):
     blowup: bool = Field(
         default=False, description="a numerical blow-up reset the scene during this request"
     )
+    index: list[int] | None = Field(
+        default=None, description="the target index of each state (when `sample` was given)"
+    )
+
+
+# --- the binary fast path ---------------------------------------------------------------------
+# One frame layout for a binary step request and a binary step reply:
+#   b"MMF1" | uint32 LE header length | UTF-8 JSON header | float64 LE rows x cols
+# A request's header is the StepRequest without its targets (plus "rows", "cols");
+# its rows are the targets. A reply's header is {"rows", "cols", "index", "blowup",
+# "layout"}; each row is one state laid out as STATE_LAYOUT names.
+FRAME_MAGIC = b"MMF1"
+_FRAME_HEAD = struct.Struct("<4sI")
+MAX_FRAME_HEADER = 1 << 20
+
+
+def pack_frame(header: dict[str, Any], rows: np.ndarray) -> bytes:
+    rows = np.ascontiguousarray(rows, dtype="<f8")
+    if rows.ndim != 2:
+        raise ValueError(f"frame rows must be 2-D, got shape {rows.shape}")
+    head = json.dumps({**header, "rows": rows.shape[0], "cols": rows.shape[1]}).encode()
+    return _FRAME_HEAD.pack(FRAME_MAGIC, len(head)) + head + rows.tobytes()
+
+
+def is_frame(payload: bytes | None) -> bool:
+    return payload is not None and payload[:4] == FRAME_MAGIC
+
+
+def unpack_frame(payload: bytes) -> tuple[dict[str, Any], np.ndarray]:
+    """(header, rows) of a frame; MessageError naming what is wrong."""
+    if len(payload) < _FRAME_HEAD.size or payload[:4] != FRAME_MAGIC:
+        raise MessageError("frame: does not start with MMF1")
+    _, n = _FRAME_HEAD.unpack_from(payload)
+    if n > MAX_FRAME_HEADER or _FRAME_HEAD.size + n > len(payload):
+        raise MessageError(f"frame: header length {n} does not fit the payload")
+    try:
+        header = json.loads(payload[_FRAME_HEAD.size : _FRAME_HEAD.size + n])
+    except (ValueError, RecursionError) as exc:
+        raise MessageError(f"frame: header is not JSON ({exc})") from None
+    if not isinstance(header, dict):
+        raise MessageError("frame: header must be a JSON object")
+    rows, cols = header.get("rows"), header.get("cols")
+    if not (isinstance(rows, int) and isinstance(cols, int) and rows >= 0 and cols >= 0):
+        raise MessageError("frame: rows and cols must be non-negative integers")
+    body = memoryview(payload)[_FRAME_HEAD.size + n :]
+    if len(body) != 8 * rows * cols:
+        raise MessageError(f"frame: {len(body)} body bytes, expected 8 x {rows} x {cols}")
+    return header, np.frombuffer(body, dtype="<f8").reshape(rows, cols)
+
+
+def encode_step_request(targets: np.ndarray, **fields: Any) -> bytes:
+    """A binary step request: ``targets`` (n, dim) [rad] plus StepRequest's other fields."""
+    # the service validates the header (decode_step_request) as it does a JSON request
+    header = StepRequest.model_construct(**fields).model_dump(
+        exclude={"targets"}, exclude_none=True
+    )
+    return pack_frame(header, np.asarray(targets, dtype=np.float64).reshape(len(targets), -1))
+
+
+def decode_step_request(payload: bytes, dim: int) -> tuple[StepRequest, np.ndarray]:
+    """(request without targets, targets (n, dim)); RequestError naming the field."""
+    try:
+        header, rows = unpack_frame(payload)
+    except MessageError as exc:
+        raise RequestError(str(exc), "frame") from None
+    if rows.shape[0] and rows.shape[1] != dim:
+        raise RequestError(f"targets: rows must have {dim} values, got {rows.shape[1]}", "targets")
+    if rows.shape[0] > MAX_STEP_TARGETS:
+        raise RequestError(f"targets: at most {MAX_STEP_TARGETS} rows", "targets")
+    if not np.all(np.isfinite(rows)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(rows), axis=1))[0])
+        raise RequestError(f"targets.{bad}: posture contains NaN or infinity", f"targets.{bad}")
+    header = {k: v for k, v in header.items() if k not in ("rows", "cols")}
+    request = StepRequest.parse(json.dumps(header).encode())
+    sample = request.sample
+    if sample and sample[-1] >= max(rows.shape[0], 1):
+        raise RequestError(f"sample: index {sample[-1]} is not below {rows.shape[0]}", "sample")
+    return request, rows
+
+
+#: the columns of a state row after t and q (in this order, those the state has)
+STATE_LAYOUT = ("cap", "contacts", "door")
+
+
+def encode_states(states: list[HandState], index: list[int] | None, blowup: bool) -> bytes:
+    """A binary step reply: one float64 row per state (docs/messages.md)."""
+    layout: list[str] = []
+    if states:
+        s0 = states[0]
+        layout = [name for name, present in (
+            ("cap", s0.cap_angle is not None),
+            ("contacts", bool(s0.contacts)),
+            ("door", s0.door is not None),
+        ) if present]  # fmt: skip
+    rows = [_state_row(s, layout) for s in states]
+    width = len(rows[0]) if rows else 0
+    return pack_frame(
+        {
+            "index": index,
+            "blowup": blowup,
+            "layout": layout,
+            "dim": len(states[0].q) if states else 0,
+        },
+        np.array(rows, dtype=np.float64).reshape(len(rows), width),
+    )
+
+
+def _state_row(s: HandState, layout: list[str]) -> list[float]:
+    row = [s.t, *s.q]
+    if "cap" in layout:
+        row += [s.cap_angle, s.cap_velocity]
+    if "contacts" in layout:
+        row += [float(s.contacts[t].touching) for t in FINGERTIPS]
+        row += [s.contacts[t].force for t in FINGERTIPS]
+    if "door" in layout:
+        d = s.door
+        row += [d.hinge, d.latch, *d.handle, *d.palm]
+    return row
+
+
+def decode_states(payload: bytes) -> StepReply:
+    """A binary step reply as a :class:`StepReply` (MessageError if malformed)."""
+    header, rows = unpack_frame(payload)
+    layout, dim = header.get("layout", []), header.get("dim", 0)
+    if not isinstance(layout, list) or any(x not in STATE_LAYOUT for x in layout):
+        raise MessageError(f"frame: layout must name some of {STATE_LAYOUT}")
+    width = 1 + dim + 2 * ("cap" in layout) + 10 * ("contacts" in layout) + 8 * ("door" in layout)
+    if rows.shape[0] and rows.shape[1] != width:
+        raise MessageError(f"frame: rows of {rows.shape[1]} values, layout needs {width}")
+    if not np.all(np.isfinite(rows)):
+        raise MessageError("frame: a state holds NaN or infinity")
+    states = []
+    for r in rows.tolist():
+        # model_construct: checked above (finite, the layout's width)
+        fields: dict[str, Any] = {"t": r[0], "q": r[1 : 1 + dim], "contacts": {}}
+        i = 1 + dim
+        if "cap" in layout:
+            fields["cap_angle"], fields["cap_velocity"] = r[i], r[i + 1]
+            i += 2
+        if "contacts" in layout:
+            fields["contacts"] = {
+                tip: FingertipContact.model_construct(touching=r[i + k] > 0.5, force=r[i + 5 + k])
+                for k, tip in enumerate(FINGERTIPS)
+            }
+            i += 10
+        if "door" in layout:
+            fields["door"] = DoorState.model_construct(
+                hinge=r[i], latch=r[i + 1], handle=r[i + 2 : i + 5], palm=r[i + 5 : i + 8]
+            )
+        states.append(
+            HandState.model_construct(
+                **{"cap_angle": None, "cap_velocity": None, "door": None, **fields}
+            )
+        )
+    index = header.get("index")
+    if index is not None and (not isinstance(index, list) or len(index) != len(states)):
+        raise MessageError("frame: index must list one target index per state")
+    return StepReply.model_construct(states=states, blowup=bool(header.get("blowup")), index=index)
 
 
 # --- events ---------------------------------------------------------------------------------
 class PhysicsEvent(Message):
     """Published on ``mm/physics/<hand>/events`` (JSON)."""
 
-    event: Literal["ready", "reset", "blowup", "watchdog", "resumed", "overrun"]
+    event: Literal["ready", "reset", "blowup", "watchdog", "resumed", "overrun", "lease"]
     t: FiniteFloat = Field(description="simulation time [s]")
     message: str
     detail: dict[str, Any] = Field(default_factory=dict)

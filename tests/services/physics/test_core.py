@@ -29,7 +29,7 @@ def _core(**settings: object) -> tuple[PhysicsCore, list[bytes], list[PhysicsEve
     events: list[PhysicsEvent] = []
     core = PhysicsCore(
         PhysicsSettings(clock="lockstep", **settings),
-        publish_state=states.append,
+        publish_state=lambda b, _attachment: states.append(b),
         publish_event=lambda b: events.append(PhysicsEvent.decode(b)),
     )
     return core, states, events
