@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -194,4 +195,57 @@ class PhysicsClient:
         return states
 
 
-__all__ = ["PhysicsClient"]
+class LeaseKeeper:
+    """Holds the lease for a client whose targets come from a callback (the ROS 2 bridge):
+    ``want()`` (cheap, never blocks: call it per command) asks for the hand; a thread
+    acquires it (retrying each ``retry_s`` while another client holds it) and gives it
+    back after ``idle_s`` without commands. Targets carry ``attachment``; the physics
+    renews the lease with each one it accepts."""
+
+    def __init__(
+        self, client: PhysicsClient, holder: str, idle_s: float = 2.0, retry_s: float = 1.0
+    ) -> None:
+        self.client, self.holder, self.idle_s, self.retry_s = client, holder, idle_s, retry_s
+        self._last_want: float | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="lease-keeper", daemon=True)
+        self._thread.start()
+
+    @property
+    def attachment(self) -> bytes | None:
+        return self.client.attachment
+
+    def want(self) -> None:
+        self._last_want = time.monotonic()
+        if self.client.lease_token is None:
+            self._wake.set()
+
+    def _loop(self) -> None:
+        busy_logged = False
+        while not self._stop.is_set():
+            self._wake.wait(self.retry_s)
+            self._wake.clear()
+            last = self._last_want
+            idle = last is None or time.monotonic() - last > self.idle_s
+            try:
+                if self.client.lease_token is None and not idle:
+                    self.client.acquire(self.holder, ttl_s=self.idle_s + self.retry_s)
+                    log.info("%s holds the hand %s", self.holder, self.client.hand)
+                    busy_logged = False
+                elif self.client.lease_token is not None and idle:
+                    self.client.release()
+            except bus.BusError as exc:
+                if not busy_logged:  # once per busy spell, not per retry
+                    log.warning("%s: %s (its targets are dropped until it is free)",
+                                self.holder, exc)  # fmt: skip
+                    busy_logged = True
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5)
+        self.client.release()
+
+
+__all__ = ["LeaseKeeper", "PhysicsClient"]

@@ -24,6 +24,7 @@ from services.controller.runner import ControllerError, TurnRunner
 from services.controller.settings import ControllerSettings
 from shared import keys
 from shared.bus import (
+    BusError,
     DropCounter,
     Latest,
     accept,
@@ -42,10 +43,12 @@ from shared.messages import (
     encode_joints,
 )
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, StoreClientSettings, load, load_or_fail
 from shared.store_client import StoreClient
 
 log = logging.getLogger("mm.controller")
+LEASE_HOLDER = "controller"  # how the physics lease names a turn to others
 
 
 class ZenohHandLink:
@@ -65,6 +68,7 @@ class ZenohHandLink:
         self._lock = threading.Lock()
         self._physics_up = threading.Event()
         self._pub = hot_publisher(session, keys.hand_target(settings.hand))
+        self.physics = PhysicsClient(session, settings.hand, timeout_s=settings.physics_timeout_s)
         self._sub = session.declare_subscriber(
             keys.hand_state(settings.hand), lambda sample: self._states.put(sample.payload)
         )
@@ -106,7 +110,8 @@ class ZenohHandLink:
             return None
 
     def send(self, q: np.ndarray) -> None:
-        self._pub.put(encode_joints(q))
+        # the lease token rides along: physics drops targets of clients without the lease
+        self._pub.put(encode_joints(q), attachment=self.physics.attachment)
 
     def physics_alive(self) -> bool:
         with self._lock:
@@ -197,6 +202,16 @@ class Controller:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
         runner = TurnRunner(self.link, self.settings, stop=self.stopping)
+        try:  # the hand is ours for the turn: a recording cannot drive it underneath
+            self.link.physics.acquire(LEASE_HOLDER, self.settings.lease_ttl_s)
+        except BusError as exc:
+            raise ControllerError(str(exc)) from None
+        try:
+            return self._run(runner, entry, request, telemetry)
+        finally:
+            self.link.physics.release()
+
+    def _run(self, runner: TurnRunner, entry, request: TurnRequest, telemetry: Path | None):
         log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
                  request.cycles, request.speed)  # fmt: skip
         result = runner.run(

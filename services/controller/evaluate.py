@@ -204,7 +204,9 @@ def run(args: argparse.Namespace) -> int:
                     file=sys.stderr,
                 )
                 return 2
-            results = evaluate(physics, policies, seeds, progress)
+            # the hand and its clock are ours for the run (others get "hand busy")
+            with physics.lease("evaluate", lockstep=True):
+                results = evaluate(physics, policies, seeds, progress)
     except BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -36,6 +36,12 @@ class ControllerSettings(MMSettings):
         default=0.2, ge=0, le=1, description="after contact, close this much further [cm]"
     )
     settle_s: float = Field(default=0.4, ge=0, le=5, description="hold after first contact [s]")
+    lease_ttl_s: float = Field(
+        default=5.0,
+        gt=0.0,
+        le=600.0,
+        description="the physics lease of a turn lapses this long after its last target",
+    )
     physics_timeout_s: float = Field(
         default=1.0, gt=0, le=30, description="stop streaming when physics is gone this long"
     )

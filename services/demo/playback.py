@@ -33,18 +33,17 @@ Example:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from shared import bus, keys
+from shared import keys
 from shared.errors import InputError
 from shared.hand_model import FINGERTIPS, N_JOINTS, clamp_to_ranges
-from shared.messages import HandState, SceneDescription, StepReply
-from shared.messages.physics import MAX_STEP_TARGETS
+from shared.messages import HandState, ResetRequest
+from shared.physics_client import PhysicsClient
 from shared.tasks.cap_turning import CAP_RADIUS_CM_RANGE, CYCLE_S
 from shared.util import positive_float
 
@@ -162,22 +161,6 @@ def _fractions(states: list[HandState]) -> tuple[dict[str, float], float]:
     return frac, float(np.mean(th & opp))
 
 
-def _step(session: Any, hand: str, targets: np.ndarray, n_steps: int, timeout_s: float):
-    states: list[HandState] = []
-    for start in range(0, len(targets), MAX_STEP_TARGETS):
-        chunk = targets[start : start + MAX_STEP_TARGETS]
-        payload = json.dumps({"targets": chunk.tolist(), "n_steps": n_steps}).encode()
-        reply = StepReply.decode(
-            bus.query(session, keys.physics_step(hand), payload, timeout_s=timeout_s)
-        )
-        if reply.blowup:
-            raise bus.BusError(
-                f"the physics of hand {hand!r} blew up during the playback (see its events)"
-            )
-        states.extend(reply.states)
-    return states
-
-
 def play(
     session: Any,
     postures: Any,
@@ -235,26 +218,39 @@ def play(
     targets = clamp_to_ranges(raw)
     clamped_deg = float(np.degrees(np.max(np.abs(targets - raw))))
 
-    reset: dict[str, Any] = {"cap_radius_cm": r, "seed": seed}
-    if start_at_first:
-        reset["q"] = targets[0].tolist()
-    desc = SceneDescription.decode(
-        bus.query(
-            session, keys.physics_reset(hand), json.dumps(reset).encode(), timeout_s=timeout_s
-        )
-    )
+    physics = PhysicsClient(session, hand, timeout_s)
+    # the hand and its clock are ours for the playback (a real-time physics waits)
+    with physics.lease("playback", lockstep=True):
+        return _play(physics, targets, r, seed, start_at_first, rate_hz, settle_s, cycles,
+                     clamped_deg)  # fmt: skip
+
+
+def _play(
+    physics: PhysicsClient,
+    targets: np.ndarray,
+    r: float,
+    seed: int | None,
+    start_at_first: bool,
+    rate_hz: float,
+    settle_s: float,
+    cycles: int,
+    clamped_deg: float,
+) -> PlaybackResult:
+    reset = ResetRequest(cap_radius_cm=r, seed=seed,
+                         q=targets[0].tolist() if start_at_first else None)  # fmt: skip
+    desc = physics.reset(reset)
     n_steps = max(1, round(1.0 / (rate_hz * desc.timestep)))
 
     start_angle = 0.0
     n_settle = round(settle_s * rate_hz)
     if n_settle > 0:
-        held = _step(session, hand, np.repeat(targets[:1], n_settle, axis=0), n_steps, timeout_s)
+        held = physics.step(np.repeat(targets[:1], n_settle, axis=0), n_steps)
         start_angle = held[-1].cap_angle
 
     turned, per_cycle, played = [], [], []
     prev = start_angle
     for _ in range(int(cycles)):
-        states = _step(session, hand, targets, n_steps, timeout_s)
+        states = physics.step(targets, n_steps)
         turned.append(float(np.degrees(states[-1].cap_angle - prev)))
         prev = states[-1].cap_angle
         per_cycle.append(_fractions(states)[0])
@@ -262,7 +258,7 @@ def play(
     frac, grasp = _fractions(played)
     return PlaybackResult(
         cap_radius_cm=float(desc.cap_radius_cm),
-        cycle_s=n * n_steps * float(desc.timestep),
+        cycle_s=len(targets) * n_steps * float(desc.timestep),
         turned_deg_per_cycle=turned,
         contact_fraction=frac,
         grasp_fraction=grasp,

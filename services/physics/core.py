@@ -216,9 +216,13 @@ class PhysicsCore:
             log.warning("no target for %.2f s: holding the posture", limit)
             self._event("watchdog", f"no target for {limit:g} s; holding the current posture")
 
-    def tick(self) -> HandState:
-        """One state period of the real-time clock (target, watchdog, steps, state)."""
+    def tick(self) -> HandState | None:
+        """One state period of the real-time clock (target, watchdog, steps, state);
+        None while a lockstep lease holds the clock (checked under the lock, so no
+        period runs after the grant)."""
         with self.lock:
+            if self.leases.lockstep():
+                return None
             seq = self._apply_pending()
             self._watchdog()
             self._step(self.control_steps)
@@ -235,15 +239,15 @@ class PhysicsCore:
         next_report = time.monotonic() + report
         self.meter = ClockMeter(window_sim=self.sim.time)
         while not stop.is_set():
-            if self.leases.lockstep():
-                # a lockstep lease holds the clock: time moves only on its steps
-                self._reanchor = True
-                stop.wait(0.005)
-                continue
             if self._reanchor:
                 anchor_wall, anchor_sim = time.monotonic(), self.sim.time
                 self._reanchor = False
             state = self.tick()
+            if state is None:
+                # a lockstep lease holds the clock: time moves only on its steps
+                self._reanchor = True
+                stop.wait(0.005)
+                continue
             now = time.monotonic()
             delay = anchor_wall + (state.t - anchor_sim) / speed - now
             if delay > 0:
@@ -381,6 +385,12 @@ class PhysicsCore:
                     self._refuse_target(i, q)
             rows = np.asarray(req.targets, dtype=np.float64).reshape(len(req.targets), dim)
         self._check_targets(rows)
+        if req.sample and req.sample[-1] >= max(len(rows), 1):
+            raise RequestError(
+                f"sample: index {req.sample[-1]} is not below {max(len(rows), 1)} "
+                "(the number of targets)",
+                "sample",
+            )
         self._admit(lease)
         sample = None if req.sample is None else np.asarray(req.sample, dtype=np.intp)
         blew = False

@@ -32,6 +32,7 @@ from shared import bus, keys
 from shared import rmw_zenoh as rz
 from shared import ros2_msgs as rm
 from shared.messages import HandState, encode_joints
+from shared.physics_client import LeaseKeeper, PhysicsClient
 from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.ros2")
@@ -82,6 +83,8 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
         if settings.clock:
             publishers["clock"] = Ros2Publisher(session, *endpoint(5, "MP", "/clock", rm.CLOCK))
         target = bus.hot_publisher(session, keys.hand_target(settings.hand))
+        # the bridge takes the hand while ROS commands arrive (docs/physics.md, the lease)
+        lease = LeaseKeeper(PhysicsClient(session, settings.hand, timeout_s=2.0), "ros2")
         every = settings.publish_every
         count = {"states": 0, "commands": 0}
 
@@ -115,7 +118,8 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
                 except CommandError as exc:
                     drops.drop(where, str(exc))
                     return
-                target.put(encode_joints(q))
+                lease.want()
+                target.put(encode_joints(q), attachment=lease.attachment)
                 count["commands"] += 1
                 if count["commands"] == 1:
                     log.info("first command forwarded from %s", where)
@@ -152,6 +156,7 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
             flush=True,
         )
         stop.wait()
+        lease.close()  # gives the hand back while the session is open
         alive.undeclare()
         for t in tokens + [p.token for p in publishers.values()]:
             t.undeclare()

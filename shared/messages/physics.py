@@ -320,15 +320,14 @@ class StepRequest(Request):
         default="json", description="binary: the reply is a state frame (docs/messages.md)"
     )
 
-    @model_validator(mode="after")
-    def _sample_in_range(self) -> StepRequest:
-        if self.sample is not None:
-            n = max(len(self.targets), 1)
-            if any(b <= a for a, b in zip(self.sample, self.sample[1:], strict=False)):
-                raise ValueError("sample: indices must be strictly increasing")
-            if self.sample and self.sample[-1] >= n:
-                raise ValueError(f"sample: index {self.sample[-1]} is not below {n} (targets)")
-        return self
+    @field_validator("sample")
+    @classmethod
+    def _increasing(cls, value: list[int] | None) -> list[int] | None:
+        # (that the indices are below the number of targets is checked with the targets:
+        # a binary request carries them outside the JSON header)
+        if value is not None and any(b <= a for a, b in zip(value, value[1:], strict=False)):
+            raise ValueError("indices must be strictly increasing")
+        return value
 
 
 class StepReply(Message):
@@ -409,11 +408,7 @@ def decode_step_request(payload: bytes, dim: int) -> tuple[StepRequest, np.ndarr
         bad = int(np.flatnonzero(~np.all(np.isfinite(rows), axis=1))[0])
         raise RequestError(f"targets.{bad}: posture contains NaN or infinity", f"targets.{bad}")
     header = {k: v for k, v in header.items() if k not in ("rows", "cols")}
-    request = StepRequest.parse(json.dumps(header).encode())
-    sample = request.sample
-    if sample and sample[-1] >= max(rows.shape[0], 1):
-        raise RequestError(f"sample: index {sample[-1]} is not below {rows.shape[0]}", "sample")
-    return request, rows
+    return StepRequest.parse(json.dumps(header).encode()), rows
 
 
 #: the columns of a state row after t and q (in this order, those the state has)
