@@ -391,7 +391,9 @@ def encode_step_request(targets: np.ndarray, **fields: Any) -> bytes:
     header = StepRequest.model_construct(**fields).model_dump(
         exclude={"targets"}, exclude_none=True
     )
-    return pack_frame(header, np.asarray(targets, dtype=np.float64).reshape(len(targets), -1))
+    rows = np.asarray(targets, dtype=np.float64)
+    rows = rows.reshape(len(rows), -1) if rows.size else np.zeros((0, 0))
+    return pack_frame(header, rows)
 
 
 def decode_step_request(payload: bytes, dim: int) -> tuple[StepRequest, np.ndarray]:

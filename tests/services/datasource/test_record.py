@@ -198,3 +198,82 @@ def test_sigterm_abandons_a_recording_with_an_error_reply(
     assert code == 0, service.output[-2000:]
     assert errors and "shutting down" in str(errors[0])
     assert "FATAL" not in service.output
+
+
+# --- recording against a real-time physics, as under `manifolds up` (issue 17) ---------------
+RT_HAND = "dsrt"
+
+
+@pytest.fixture(scope="module")
+def realtime_physics(router_endpoint: str) -> Iterator[Proc]:
+    """The physics `manifolds up` starts: the real-time clock (speed 1, watchdog on)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    env.update(MM_BUS_CONNECT=router_endpoint, MM_PHYSICS_HAND=RT_HAND,
+               MM_BUS_INSTANCE="datasource-rt-test")  # fmt: skip
+    with python_module("services.physics", env=env) as proc:
+        proc.wait_for_line("physics ready", timeout=60)
+        yield proc
+        assert proc.alive(), proc.output[-3000:]
+
+
+def _record_rt(endpoint: str, *args: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    env.update(MM_BUS_CONNECT=endpoint, MM_DATASOURCE_HAND=RT_HAND)
+    return subprocess.run([sys.executable, "-m", "services.cli", "record", *args], env=env,
+                          cwd=REPO, capture_output=True, text=True, timeout=600)  # fmt: skip
+
+
+def test_recording_against_real_time_physics_is_reproducible(
+    realtime_physics: Proc, router_endpoint: str, tmp_path: Path, default_dataset: Dataset
+) -> None:
+    """The recorder takes the hand with a lockstep lease, which stops the real-time clock:
+    the same seed gives the same bytes twice, equal to the in-process recording, even with
+    a stranger putting targets at the hand all along (they are counted drops)."""
+    import threading
+
+    from shared.messages import PhysicsInfo, encode_joints
+
+    stop = threading.Event()
+    with bus.open_session(BusSettings(connect=[router_endpoint])) as session:
+
+        def stranger() -> None:  # a client without the lease, e.g. a stray teleoperation
+            q = np.zeros(24)
+            while not stop.wait(0.004):
+                session.put(keys.hand_target(RT_HAND), encode_joints(q))
+
+        paths = [tmp_path / "a.npz", tmp_path / "b.npz"]
+        noise = threading.Thread(target=stranger, daemon=True)
+        for i, out in enumerate(paths):
+            if i == 1:
+                noise.start()
+            res = _record_rt(router_endpoint, "--radii", "1.5", "--sequences", "2",
+                             "--out", str(out))  # fmt: skip
+            assert res.returncode == 0, res.stdout + res.stderr
+        stop.set()
+        noise.join(timeout=5)
+        info = PhysicsInfo.decode(bus.query(session, keys.physics_info(RT_HAND)))
+    assert info.clock.clock == "realtime" and info.lease is None  # released after recording
+    assert info.foreign_targets > 0  # the stranger's targets did arrive, and were dropped
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    ds = Dataset.load(paths[0])
+    for got, want in zip(ds.sequences, default_dataset.sequences[:2], strict=True):
+        for name in ("postures", "time_s", "cap_angle"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+
+
+def test_a_recording_is_refused_while_a_turn_holds_the_hand(
+    realtime_physics: Proc, router_endpoint: str, tmp_path: Path
+) -> None:
+    """The issue's interference: a recording started during a turn drove the hand under
+    it. Now the turn's lease refuses the recording with who holds the hand."""
+    from shared.physics_client import PhysicsClient
+
+    out = tmp_path / "x.npz"
+    with bus.open_session(BusSettings(connect=[router_endpoint])) as session:
+        turn = PhysicsClient(session, RT_HAND)
+        with turn.lease("controller", ttl_s=60.0):
+            res = _record_rt(router_endpoint, "--radii", "2.0", "--sequences", "1",
+                             "--out", str(out))  # fmt: skip
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "hand busy, held by controller" in res.stderr
+    assert not out.exists()

@@ -24,10 +24,12 @@ from shared.messages import (
     HandState,
     PhysicsEvent,
     PhysicsInfo,
+    ResetRequest,
     SceneDescription,
     StepReply,
     encode_joints,
 )
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings
 from tests.shared.test_render import hand_pixel_fraction
 from tests.utils import Proc, python_module
@@ -67,7 +69,9 @@ def realtime(router_endpoint: str, session: zenoh.Session) -> Iterator[Proc]:
 
 @pytest.fixture(scope="module")
 def lockstep(router_endpoint: str, session: zenoh.Session) -> Iterator[Proc]:
-    yield from _start(router_endpoint, "ls", "ls", MM_PHYSICS_CLOCK="lockstep")
+    yield from _start(
+        router_endpoint, "ls", "ls", MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_RENDER_QUEUE="1"
+    )
 
 
 def _json(session: zenoh.Session, key: str, payload: dict | None = None) -> bytes:
@@ -243,3 +247,76 @@ def _wait(condition, timeout: float = SAFETY_S) -> None:
         if time.monotonic() > deadline:
             raise AssertionError("condition not met before the safety timeout")
         time.sleep(0.02)
+
+
+# --- the lease, bounded memory, the render queue (issue 17) --------------------------------
+def test_one_client_holds_the_hand(lockstep: Proc, session: zenoh.Session) -> None:
+    """A client's reset and steps are refused while another holds the lease ("hand busy,
+    held by <holder>"), its targets are counted drops, and the holder is not disturbed."""
+    holder = PhysicsClient(session, "ls")
+    before = _info(session, "ls").foreign_targets
+    with holder.lease("controller", ttl_s=30.0):
+        holder.reset(ResetRequest(cap_radius_cm=2.5, seed=2))
+        start = holder.step([], 0)[-1]
+        with pytest.raises(bus.BusError, match="hand busy, held by controller"):
+            _json(session, keys.physics_reset("ls"), {"cap_radius_cm": 1.5})
+        with pytest.raises(bus.BusError, match="hand busy, held by controller"):
+            _json(session, keys.physics_step("ls"), {"n_steps": 10})
+        with pytest.raises(bus.BusError, match="hand busy, held by controller"):
+            PhysicsClient(session, "ls").acquire("datasource")
+        q = np.zeros(24)
+        q[JOINT_NAMES.index("RFJ2")] = 0.9
+        for _ in range(20):
+            session.put(keys.hand_target("ls"), encode_joints(q))
+        _wait(lambda: _info(session, "ls").foreign_targets >= before + 20)
+        info = _info(session, "ls")
+        assert info.lease is not None and info.lease.holder == "controller"
+        assert info.scene.cap_radius_cm == 2.5  # the stranger's reset did nothing
+        assert holder.step([], 0)[-1] == start  # nor did its steps or targets
+    assert _info(session, "ls").lease is None
+    _json(session, keys.physics_reset("ls"), {"cap_radius_cm": 1.5})  # free again
+
+
+def test_memory_is_bounded_across_resets(realtime: Proc, session: zenoh.Session) -> None:
+    """Resets through the bus, as the issue's 1000 did (RSS 569 -> 737 MB): once the
+    scenes in use are compiled (cached, shared/sim.py), a reset allocates only its
+    MjData, so RSS stays within RESET_RSS_BOUND_MB however many resets follow."""
+    radii = (2.0, 2.5, 3.0)
+
+    def resets(n: int) -> None:
+        for i in range(n):
+            _json(session, keys.physics_reset(), {"cap_radius_cm": radii[i % 3], "seed": i})
+
+    resets(9)  # warm up: the three scenes compiled once
+    before = _rss_mb(realtime.proc.pid)
+    resets(150)
+    growth = _rss_mb(realtime.proc.pid) - before
+    assert growth < RESET_RSS_BOUND_MB, f"RSS grew {growth:.1f} MB over 150 resets"
+
+
+RESET_RSS_BOUND_MB = 4.0  # main grew ~8-18 MB per 150 resets here; now ~0.1
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS")
+
+
+def test_renders_beyond_the_queue_are_answered_busy(lockstep: Proc, session: zenoh.Session) -> None:
+    """MM_PHYSICS_RENDER_QUEUE=1: of a burst of renders, those beyond the one waiting are
+    refused at once with "render busy"; the service answers the next render."""
+    payload = json.dumps({"camera": "front", "width": 320, "height": 240}).encode()
+    burst = [
+        session.get(keys.physics_render("ls"), payload=payload, timeout=SAFETY_S) for _ in range(8)
+    ]
+    replies = [next(iter(r)) for r in burst]
+    errors = [r.err.payload.to_bytes().decode() for r in replies if r.ok is None]
+    assert len(errors) >= 1 and all("render busy" in e for e in errors), errors
+    assert any(r.ok is not None for r in replies)
+    assert _info(session, "ls").busy_renders >= len(errors)
+    assert (
+        bus.query(session, keys.physics_render("ls"), payload, timeout_s=SAFETY_S)[:4] == b"\x89PNG"
+    )
