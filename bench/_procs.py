@@ -6,6 +6,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -18,6 +19,14 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _drain(stream) -> None:
+    try:
+        for _ in stream:
+            pass
+    except (OSError, ValueError):  # closed when the service is stopped
+        pass
 
 
 @contextmanager
@@ -41,6 +50,8 @@ def service(module: str, env: dict[str, str], ready: str) -> Iterator[subprocess
                 raise RuntimeError(f"{module} did not start")
         else:
             raise RuntimeError(f"{module} exited: rc {p.wait()}")
+        # keep reading: a child whose log fills the pipe would block in its next write
+        threading.Thread(target=_drain, args=(p.stdout,), daemon=True).start()
         yield p
     finally:
         p.send_signal(signal.SIGTERM)
