@@ -1,9 +1,10 @@
-"""Datasource speed: recording time per sequence through the physics service (lockstep).
+"""Datasource speed: recording time per sequence through the physics service.
 
-Starts a router and a lockstep physics service, then records one scripted
-sequence per default radius with the bus client the datasource uses
-(``PhysicsClient``): IK for the seeded variation, lead-in and one cycle of
-~550 targets x 2 steps, sampled to 30-45 postures.
+Starts a router and a physics service with the real-time clock (what ``manifolds up``
+runs), then records one scripted sequence per default radius with the bus client the
+datasource uses (``PhysicsClient`` holding a lockstep lease, so the clock is the
+recorder's): IK for the seeded variation, lead-in and one cycle of ~550 targets x 2
+steps, only the 30-45 sampled states sent back.
 
 Run: ``make bench`` or ``.venv/bin/python -m bench.run_all datasource``.
 """
@@ -26,7 +27,7 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
     base.update(MM_ROUTER_LISTEN=endpoint, MM_BUS_CONNECT=endpoint, PYTHONUNBUFFERED="1")
-    env = dict(base, MM_PHYSICS_CLOCK="lockstep", MM_PHYSICS_HAND="bench")
+    env = dict(base, MM_PHYSICS_HAND="bench")
     rows = []
     with (
         service("services.cli.router", base, "router ready"),
@@ -34,11 +35,11 @@ def main() -> None:
         bus.open_session(BusSettings(connect=[endpoint])) as session,
     ):
         physics = PhysicsClient(session, "bench")
-        physics.check_lockstep()
         t_all = time.perf_counter()
-        for sid, radius in enumerate(DEFAULT_RADII_CM):
-            r = rec.record_scripted(physics, radius, sid, seed=0)
-            rows.append((radius, r))
+        with physics.lease(rec.LEASE_HOLDER, lockstep=True):
+            for sid, radius in enumerate(DEFAULT_RADII_CM):
+                r = rec.record_scripted(physics, radius, sid, seed=0)
+                rows.append((radius, r))
         total = time.perf_counter() - t_all
     print("| radius [cm] | time [s] | attempts | s per attempt | postures | cap turned [deg] |")
     print("|---:|---:|---:|---:|---:|---:|")

@@ -294,10 +294,9 @@ class PhysicsCore:
             return self.leases.handle(req).encode()
 
     def _lease_changed(self, what: str, lease: Lease) -> None:
+        # (a target that came before the grant may still be applied: the holder's reset
+        # clears it, and from the grant on only the holder's targets get in)
         self._reanchor = True
-        with self._pending_lock:
-            self._pending = None  # a target from before the change is not the new holder's
-            self._last_target_wall = None
         clock = " (real-time clock held: lockstep)" if lease.lockstep else ""
         log.info("lease %s: %s%s", what, lease.holder, clock)
         self._event("lease", f"lease {what}: {lease.holder}{clock}",
