@@ -68,6 +68,14 @@ def physics(hand: str, op: str) -> str:
 PHYSICS_OPS = frozenset({"reset", "info", "render", "step", "events"})
 
 
+def physics_any(op: str) -> str:
+    """``op`` of every physics service, whatever its hand: ``mm/physics/*/<op>``
+    (a query of ``info`` finds the hands there are)."""
+    if op not in PHYSICS_OPS:
+        raise ValueError(f"unknown physics operation {op!r}; one of {sorted(PHYSICS_OPS)}")
+    return f"{ROOT}/physics/*/{op}"
+
+
 def physics_reset(hand: str = DEFAULT_HAND) -> str:
     return physics(hand, "reset")
 

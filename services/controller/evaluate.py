@@ -1,8 +1,12 @@
 """``manifolds evaluate``: seeded, randomised trials of every method through physics.
 
 ``--task door-opening``: each trial is one env episode (200 steps of 10 ms) with the door
-where the env's own reset draws it for that seed; every method runs the same seeds on the
-same physics service in one run. The manifold comes from the store (``--manifold``, by
+where the env's own reset draws it for that seed; every method runs the same seeds. The
+trials go to whichever physics worker is free (:mod:`shared.trial_pool`): every lockstep
+physics service of the task on the bus, found by its liveliness token and info queryable
+(:mod:`shared.physics_workers`), on this machine or another (docs/deploy.md). A trial is a
+pure function of (method, seed, the run's policies), so the outcomes are the same whatever
+the number of workers. The manifold comes from the store (``--manifold``, by
 default the name ``manifolds train --task door-opening`` stores it under); the baselines
 are built from the same 25 demonstrations at start. A success rate comes with its 95 %
 Wilson interval.
@@ -11,33 +15,40 @@ Wilson interval.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
+import re
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from services.controller import door as door_methods
-from shared import dapg, tasks
+from shared import dapg, keys, tasks
 from shared.bus import BusError, open_session
 from shared.door_learning import VENDORED_FILE, prepare
 from shared.errors import ManifoldsError
 from shared.physics_client import PhysicsClient
+from shared.physics_workers import PhysicsWorkers
 from shared.settings import BusSettings, load
 from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
 from shared.tasks import door_opening as door
+from shared.trial_pool import NoWorkers, WorkerLost, WorkerSource, run_trials
 
 log = logging.getLogger("mm.evaluate")
 
 HELP = "run seeded, randomised trials of every method through physics and report success rates"
 #: where ``manifolds train --task door-opening`` stores the door manifold
 DEFAULT_DOOR_MANIFOLD = door.TASK
-#: the physics service's hand id for the door (MM_PHYSICS_HAND=door MM_PHYSICS_TASK=door-opening)
-DEFAULT_DOOR_HAND = "door"
+#: how long to wait for (enough) workers before giving up [s]
+DEFAULT_WAIT_S = 10.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,8 +70,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--hand",
-        default=DEFAULT_DOOR_HAND,
-        help=f"physics hand id running the task ({DEFAULT_DOOR_HAND})",
+        dest="hands",
+        nargs="+",
+        metavar="HAND",
+        help="physics hand ids to run the trials on (default: every lockstep physics service "
+        "of the task on the bus, found by its liveliness token; docs/deploy.md)",
+    )
+    parser.add_argument(
+        "--min-workers",
+        type=int,
+        default=1,
+        help="wait for this many physics workers before the first trial (1)",
+    )
+    parser.add_argument(
+        "--wait",
+        type=float,
+        default=DEFAULT_WAIT_S,
+        metavar="S",
+        help=f"give up when no worker is there for this long [s] ({DEFAULT_WAIT_S:g})",
     )
     parser.add_argument("--plot", metavar="PNG", help="write success over door position here")
     parser.add_argument(
@@ -99,23 +126,87 @@ def summarise(trials: list[door_methods.Trial]) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class DoorItem:
+    """One door trial: its outcome depends on these (and the run's policies) only."""
+
+    method: str
+    seed: int
+
+
+@dataclass
+class DoorWorker:
+    """One physics hand and this worker's own copy of the (stateful) policies."""
+
+    hand: str
+    physics: PhysicsClient
+    policies: dict[str, door_methods.Policy]
+
+
+@contextmanager
+def door_worker(
+    session: Any, hand: str, policies: dict[str, door_methods.Policy]
+) -> Iterator[DoorWorker]:
+    """The one place the evaluation opens a physics hand (a lease per hand goes here)."""
+    yield DoorWorker(hand, PhysicsClient(session, hand), copy.deepcopy(policies))
+
+
+def run_door_trial(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
+    """One door trial on ``worker``; :class:`WorkerLost` if its physics went away."""
+    try:
+        return door_methods.run_trial(worker.physics, worker.policies[item.method], item.seed)
+    except BusError as exc:
+        try:  # still there: the error is the trial's own (e.g. a blow-up), not the worker's
+            worker.physics.info(timeout_s=2.0)
+        except BusError:
+            raise WorkerLost(f"physics {worker.hand}: {exc}") from exc
+        raise
+
+
+@dataclass
+class EvaluationRun:
+    results: dict[str, list[door_methods.Trial]]
+    #: trials run per worker (hand id)
+    workers: dict[str, int] = field(default_factory=dict)
+
+
 def evaluate(
-    physics: PhysicsClient,
+    session: Any,
+    source: WorkerSource,
     policies: dict[str, door_methods.Policy],
     seeds: list[int],
     progress: Any = None,
-) -> dict[str, list[door_methods.Trial]]:
-    results: dict[str, list[door_methods.Trial]] = {}
-    for name, policy in policies.items():
-        t0 = time.perf_counter()
-        results[name] = []
-        for i, seed in enumerate(seeds):
-            results[name].append(door_methods.run_trial(physics, policy, seed))
-            if progress is not None:
-                progress(name, i + 1, len(seeds))
-        ok = sum(t.success for t in results[name])
-        log.info("%s: %d/%d in %.1f s", name, ok, len(seeds), time.perf_counter() - t0)
-    return results
+    wait_s: float = 10.0,
+    min_workers: int = 1,
+) -> EvaluationRun:
+    """Every method's trials at ``seeds``, handed to whichever worker of ``source`` is free."""
+    items = [DoorItem(name, seed) for name in policies for seed in seeds]
+    done = dict.fromkeys(policies, 0)
+    workers: dict[str, int] = {}
+
+    def on_trial(_index: int, item: DoorItem, _trial: door_methods.Trial, hand: str) -> None:
+        done[item.method] += 1
+        workers[hand] = workers.get(hand, 0) + 1
+        if progress is not None:
+            progress(item.method, done[item.method], len(seeds))
+
+    t0 = time.perf_counter()
+    trials = run_trials(
+        items,
+        source,
+        lambda hand: door_worker(session, hand, policies),
+        run_door_trial,
+        progress=on_trial,
+        wait_s=wait_s,
+        min_workers=min_workers,
+    )
+    results: dict[str, list[door_methods.Trial]] = {name: [] for name in policies}
+    for item, trial in zip(items, trials, strict=True):
+        results[item.method].append(trial)
+    for name, rows in results.items():
+        log.info("%s: %d/%d", name, sum(t.success for t in rows), len(rows))
+    log.info("%d trials in %.1f s on %s", len(items), time.perf_counter() - t0, workers)
+    return EvaluationRun(results, dict(sorted(workers.items())))
 
 
 def save_trajectories(results: dict[str, list[door_methods.Trial]], out: str | Path) -> dict:
@@ -163,6 +254,16 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 1 or args.trials > 10_000:
         print("error: --trials must be within 1..10000", file=sys.stderr)
         return 2
+    if not 1 <= args.min_workers <= 1000:
+        print("error: --min-workers must be within 1..1000", file=sys.stderr)
+        return 2
+    if not 0 < args.wait <= 3600:
+        print("error: --wait must be within 0..3600 s (above 0)", file=sys.stderr)
+        return 2
+    bad = [h for h in args.hands or [] if not re.match(keys.CHUNK_PATTERN, h)]
+    if bad:
+        print(f"error: --hand must match [A-Za-z0-9_.-]+, got {bad[0]!r}", file=sys.stderr)
+        return 2
     task = tasks.get(args.task)
     demos = prepare(dapg.load(task.demonstrations / VENDORED_FILE))
     manifolds, versions = {}, {}
@@ -194,26 +295,40 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         with open_session(load(BusSettings)) as session:
-            physics = PhysicsClient(session, args.hand)
-            info = physics.info()
-            if info.task.get("name") != task.name:
-                print(
-                    f"error: physics {args.hand} runs {info.task.get('name')}, not {task.name} "
-                    f"(start one: MM_PHYSICS_HAND={args.hand} MM_PHYSICS_TASK={task.name} "
-                    "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
-                    file=sys.stderr,
-                )
-                return 2
-            results = evaluate(physics, policies, seeds, progress)
+            for hand in args.hands or []:  # named ones: a wrong one is an error, not skipped
+                info = PhysicsClient(session, hand).info()
+                if info.task.get("name") != task.name:
+                    print(
+                        f"error: physics {hand} runs {info.task.get('name')}, not {task.name} "
+                        f"(start one: MM_PHYSICS_HAND={hand} MM_PHYSICS_TASK={task.name} "
+                        "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
+                        file=sys.stderr,
+                    )
+                    return 2
+            with PhysicsWorkers(session, task.name, args.hands) as source:
+                try:
+                    evaluation = evaluate(session, source, policies, seeds, progress,
+                                          wait_s=args.wait, min_workers=args.min_workers)  # fmt: skip
+                except NoWorkers as exc:
+                    refused = "; ".join(f"{h}: {why}" for h, why in source.refused.items())
+                    print(
+                        f"error: {exc}" + (f" (not used: {refused})" if refused else "")
+                        + f"\n(start one: MM_PHYSICS_HAND=rh0 MM_PHYSICS_TASK={task.name} "
+                        "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
+                        file=sys.stderr,
+                    )  # fmt: skip
+                    return 2
     except BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    results = evaluation.results
     report = {
         "task": task.name,
         "seed": args.seed,
         "trials": args.trials,
         "success_rule": task.success_rule,
         "manifolds": versions,
+        "workers": evaluation.workers,
         "methods": {name: summarise(trials) for name, trials in results.items()},
     }
     if args.plot:
@@ -223,7 +338,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    print(f"\n{task.name}: {args.trials} episodes per method, env seeds {seeds[0]}..{seeds[-1]}")
+    print(f"\n{task.name}: {args.trials} episodes per method, env seeds {seeds[0]}..{seeds[-1]}, "
+          f"on {len(evaluation.workers)} physics workers "
+          f"({', '.join(f'{h}: {n}' for h, n in evaluation.workers.items())} trials)")  # fmt: skip
     print(
         "| method | opened | rate | 95 % Wilson | max hinge [rad] | steps to open | DAPG rule (>25 steps open) |"
     )
