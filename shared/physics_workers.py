@@ -4,6 +4,7 @@ Found, not listed: a liveliness subscriber on ``mm/alive/physics/*`` (with histo
 services already up count) says when services came or went, and one query of
 ``mm/physics/*/info`` then returns every hand there is with its task and clock; a
 physics service on another machine that reaches the same router is found the same way.
+It asks again every few seconds too (a reply late on a loaded machine is not lost).
 Only lockstep services of the task are used (their steps are a pure function of the
 requests, so a trial's outcome does not depend on which one ran it).
 """
@@ -12,8 +13,11 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
+
+import zenoh
 
 from shared import keys
 from shared.messages import MessageError, PhysicsInfo
@@ -32,12 +36,15 @@ class PhysicsWorkers:
         session: Any,
         task: str,
         hands: Sequence[str] | None = None,
-        query_timeout_s: float = 2.0,
+        query_timeout_s: float = 5.0,
+        rescan_s: float = 5.0,
     ):
         self.session = session
         self.task = task
         self.hands = set(hands) if hands else None
         self.query_timeout_s = query_timeout_s
+        self.rescan_s = rescan_s
+        self._scanned = -float("inf")
         self.refused: dict[str, str] = {}
         self.infos: dict[str, PhysicsInfo] = {}
         self._changed = threading.Event()
@@ -56,7 +63,8 @@ class PhysicsWorkers:
         self.close()
 
     def workers(self) -> set[str]:
-        if self._changed.is_set():
+        # also every rescan_s: a reply that came too late (a loaded machine) is not lost
+        if self._changed.is_set() or time.monotonic() - self._scanned > self.rescan_s:
             self._changed.clear()
             self.refresh()
         return set(self.infos)
@@ -67,8 +75,18 @@ class PhysicsWorkers:
     def refresh(self) -> dict[str, PhysicsInfo]:
         """Ask every physics service for its info now (replaces what was known)."""
         found: dict[str, PhysicsInfo] = {}
-        for reply in self.session.get(keys.physics_any("info"), timeout=self.query_timeout_s):
+        self._scanned = time.monotonic()
+        # every service replies on the query's own key (mm/physics/*/info): no consolidation,
+        # which would keep one reply per key, and every queryable, not the nearest
+        replies = self.session.get(
+            keys.physics_any("info"),
+            timeout=self.query_timeout_s,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
+        for reply in replies:
             if reply.ok is None:
+                log.warning("a physics info query failed: %s", reply.err.payload.to_bytes()[:200])
                 continue
             try:
                 info = PhysicsInfo.decode(reply.ok.payload.to_bytes())
