@@ -100,9 +100,11 @@ def test_the_command_finds_its_workers(workers, router_endpoint: str) -> None:
 
 
 def test_more_workers_than_there_are_is_a_clear_error(workers, policies, bus_session) -> None:
-    with PhysicsWorkers(bus_session, door.TASK) as found:
-        with pytest.raises(NoWorkers, match="found 2 workers within 1 s, fewer than 3"):
-            evaluate(bus_session, found, policies, SEEDS, min_workers=3, wait_s=1.0)
+    with (
+        PhysicsWorkers(bus_session, door.TASK) as found,
+        pytest.raises(NoWorkers, match="found 2 workers within 1 s, fewer than 3"),
+    ):
+        evaluate(bus_session, found, policies, SEEDS, min_workers=3, wait_s=1.0)
 
 
 def test_a_worker_that_stops_mid_run_loses_no_trial(workers, policies, bus_session) -> None:
