@@ -79,6 +79,22 @@ services:
         retries: 6
       test: ["CMD", "manifolds", "status", "--require", "physics"]
 
+  # Door-evaluation workers, as many as asked for (docs/deploy.md):
+  #   docker compose --profile workers up -d --scale physics-worker=4
+  # Each replica takes its container's host name as its hand id, so the hands differ;
+  # `manifolds evaluate --task door-opening` finds them on the bus and shares the trials.
+  physics-worker:
+    <<: *service
+    profiles: ["workers"]
+    command: ["sh", "-c", "MM_PHYSICS_HAND=w$$(hostname) MM_BUS_INSTANCE=w$$(hostname) exec python -m services.physics"]
+    environment:
+      <<: *service-env
+      MM_PHYSICS_TASK: door-opening
+      MM_PHYSICS_CLOCK: lockstep
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "manifolds", "status", "--require", "physics"]
+
   datasource:
     <<: *service
     command: ["python", "-m", "services.datasource"]

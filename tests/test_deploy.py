@@ -86,3 +86,28 @@ def test_dockerfile_lints_clean(dockerfile):
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_compose_workers_profile_scales_door_physics():
+    def config(*profile: str) -> dict:
+        result = subprocess.run(
+            [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), *profile, "config",
+             "--format", "json"],
+            capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
+        )  # fmt: skip
+        import json
+
+        return json.loads(result.stdout)["services"]
+
+    assert "physics-worker" not in config()
+    worker = config("--profile", "workers")["physics-worker"]
+    assert worker["environment"]["MM_PHYSICS_TASK"] == "door-opening"
+    assert worker["environment"]["MM_PHYSICS_CLOCK"] == "lockstep"
+    # replicas: no fixed name or host port, and a hand id of their own (the host name;
+    # `config` prints the file's escaped $$, the container's shell gets $(hostname))
+    assert "container_name" not in worker and "ports" not in worker
+    script = worker["command"][-1]
+    assert "MM_PHYSICS_HAND=w$$(hostname)" in script
+    assert "MM_BUS_INSTANCE=w$$(hostname)" in script
+    assert script.endswith("exec python -m services.physics")
+    assert "healthcheck" in worker and "router" in worker["depends_on"]
