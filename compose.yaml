@@ -81,12 +81,13 @@ services:
 
   # Door-evaluation workers, as many as asked for (docs/deploy.md):
   #   docker compose --profile workers up -d --scale physics-worker=4
-  # Each replica takes its container's host name as its hand id, so the hands differ;
-  # `manifolds evaluate --task door-opening` finds them on the bus and shares the trials.
+  # Each replica takes its container's host name ($HOSTNAME, set by Docker) as its hand
+  # id, so the hands differ; `manifolds evaluate --task door-opening` finds them on the
+  # bus and shares the trials out.
   physics-worker:
     <<: *service
     profiles: ["workers"]
-    command: ["sh", "-c", "MM_PHYSICS_HAND=w$$(hostname) MM_BUS_INSTANCE=w$$(hostname) exec python -m services.physics"]
+    command: ["sh", "-c", "MM_PHYSICS_HAND=w$${HOSTNAME} MM_BUS_INSTANCE=w$${HOSTNAME} exec python -m services.physics"]
     environment:
       <<: *service-env
       MM_PHYSICS_TASK: door-opening

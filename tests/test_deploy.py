@@ -104,10 +104,10 @@ def test_compose_workers_profile_scales_door_physics():
     assert worker["environment"]["MM_PHYSICS_TASK"] == "door-opening"
     assert worker["environment"]["MM_PHYSICS_CLOCK"] == "lockstep"
     # replicas: no fixed name or host port, and a hand id of their own (the host name;
-    # `config` prints the file's escaped $$, the container's shell gets $(hostname))
+    # Docker sets $HOSTNAME; `config` prints the file's escaped $$, the shell gets one $)
     assert "container_name" not in worker and "ports" not in worker
     script = worker["command"][-1]
-    assert "MM_PHYSICS_HAND=w$$(hostname)" in script
-    assert "MM_BUS_INSTANCE=w$$(hostname)" in script
+    assert "MM_PHYSICS_HAND=w$${HOSTNAME}" in script
+    assert "MM_BUS_INSTANCE=w$${HOSTNAME}" in script
     assert script.endswith("exec python -m services.physics")
     assert "healthcheck" in worker and "router" in worker["depends_on"]
