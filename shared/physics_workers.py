@@ -98,7 +98,7 @@ class PhysicsWorkers:
             reason = self._unfit(info)
             if reason:
                 if self.refused.get(info.hand) != reason:
-                    log.warning("physics %s is not used: %s", info.hand, reason)
+                    log.info("physics %s is not used: %s", info.hand, reason)
                 self.refused[info.hand] = reason
                 continue
             self.refused.pop(info.hand, None)

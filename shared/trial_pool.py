@@ -152,8 +152,9 @@ def run_trials(
     idle_since = time.monotonic()
     try:
         while not done.is_set():
+            there = source.workers()  # may ask the bus: not under the lock the workers need
             with lock:
-                names = sorted(source.workers() - lost - set(active))
+                names = sorted(there - lost - set(active))
                 room = None if max_workers is None else max_workers - len(active)
                 for name in names[:room]:
                     log.info("worker %s joins", name)

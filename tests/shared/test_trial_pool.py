@@ -123,3 +123,16 @@ def test_a_trial_that_loses_every_worker_fails_the_run():
     names = [f"w{i}" for i in range(MAX_ATTEMPTS)]
     with pytest.raises(NoWorkers, match=f"lost its worker {MAX_ATTEMPTS} times"):
         run_trials([0], StaticWorkers(names), lambda name: opened(name, []), run_one, wait_s=5)
+
+
+def test_losing_the_last_worker_ends_the_run_after_the_wait():
+    def run_one(_worker: str, seed: int) -> float:
+        if seed == 2:
+            raise WorkerLost("the only worker went away")
+        return trial(seed)
+
+    with pytest.raises(
+        NoWorkers, match=r"no worker to run the trials on for 0.5 s \(\d+ of 5 left"
+    ):
+        run_trials(list(range(5)), StaticWorkers(["only"]), lambda name: opened(name, []),
+                   run_one, wait_s=0.5)  # fmt: skip
