@@ -11,7 +11,7 @@ export UV_PYTHON_DOWNLOADS := never
 export UV_SYSTEM_CERTS := 1
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: setup demo test bench lint format clean
+.PHONY: setup demo test bench soak lint format clean
 
 setup: $(STAMP)
 
@@ -31,6 +31,10 @@ test: setup
 
 bench: setup
 	$(PY) -m bench.run_all
+
+# Not part of test or bench: 30 minutes of turns and store traffic (SOAK_ARGS="--minutes 5").
+soak: setup
+	$(PY) -m bench.soak $(SOAK_ARGS)
 
 lint: setup
 	$(VENV)/bin/ruff check .
