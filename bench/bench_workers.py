@@ -6,7 +6,9 @@ evaluation's own trial pool (``services.controller.evaluate.evaluate``, what
 from the 25 human demonstrations (closed loop: one step request per env step) and two
 open-loop baselines (the whole plan in two requests). The same seeds run first on ``rh0``
 alone, then on whichever of ``rh0`` and ``rh1`` is free; every trial's outcome and every
-step's joint positions must be equal.
+step's joint positions must be equal. The evaluator's CPU time per trial (this process:
+the policies, the client, decoding the states) says how many workers one evaluation can
+keep busy.
 
 Run: ``make bench`` or ``.venv/bin/python -m bench.run_all workers``;
 ``MM_BENCH_WORKERS_TRIALS`` seeds per method (default 10).
@@ -60,22 +62,23 @@ def main() -> None:
         for pairs in (1, 2):
             with PhysicsWorkers(session, door.TASK, hands=HANDS[:pairs]) as source:
                 evaluate(session, source, policies, seeds[:1], min_workers=pairs)  # warm-up
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 run = evaluate(session, source, policies, seeds, min_workers=pairs)
-                runs[pairs] = (time.perf_counter() - t0, run)
+                runs[pairs] = (time.perf_counter() - t0, time.process_time() - c0, run)
     same = all(
         a.summary() == b.summary() and np.array_equal(a.qpos, b.qpos)
         for m in METHODS
-        for a, b in zip(runs[1][1].results[m], runs[2][1].results[m], strict=True)
+        for a, b in zip(runs[1][2].results[m], runs[2][2].results[m], strict=True)
     )
-    print("| worker pairs | trials | wall s | trials/min | speed-up | trials per worker | "
-          "per-trial outcomes as with 1 pair |")  # fmt: skip
-    print("|---:|---:|---:|---:|---:|---|---|")
-    for pairs, (seconds, run) in runs.items():
+    print("| worker pairs | trials | wall s | trials/min | speed-up | evaluator CPU s/trial | "
+          "trials per worker | per-trial outcomes as with 1 pair |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|---:|---|---|")
+    for pairs, (seconds, cpu, run) in runs.items():
         trials = sum(run.workers.values())
         per = ", ".join(f"{h} {k}" for h, k in run.workers.items())
         print(f"| {pairs} | {trials} | {seconds:.1f} | {60 * trials / seconds:.0f} | "
-              f"{runs[1][0] / seconds:.2f}x | {per} | {'yes' if same or pairs == 1 else 'NO'} |")  # fmt: skip
+              f"{runs[1][0] / seconds:.2f}x | {cpu / trials:.3f} | {per} | "
+              f"{'yes' if same or pairs == 1 else 'NO'} |")  # fmt: skip
     if not same:
         raise AssertionError("per-trial outcomes differ between 1 and 2 worker pairs")
 
