@@ -95,8 +95,21 @@ def test_the_command_finds_its_workers(workers, router_endpoint: str) -> None:
     report = json.loads(res.stdout)
     assert set(report["workers"]) == set(HANDS) and sum(report["workers"].values()) == 2
     assert [t["seed"] for t in report["methods"]["replay-nearest"]["per_trial"]] == [5, 6]
-    res = _evaluate_cli(router_endpoint, "--hand", "rh/0")  # bad input names the option
-    assert res.returncode == 2 and "--hand must match" in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "error"),
+    [
+        (["--hand", "rh/0"], "--hand must match"),
+        (["--min-workers", "0"], "--min-workers must be within 1..1000"),
+        (["--wait", "-1"], "--wait must be within"),
+    ],
+)
+def test_bad_options_name_themselves(args: list[str], error: str, capsys) -> None:
+    from services.cli.main import main
+
+    assert main(["evaluate", "--methods", "replay-nearest", *args]) == 2
+    assert error in capsys.readouterr().err
 
 
 def test_more_workers_than_there_are_is_a_clear_error(workers, policies, bus_session) -> None:
