@@ -3,6 +3,10 @@
 # Published ports are bound to 127.0.0.1 unless MM_BIND_ADDRESS says otherwise.
 # `docker compose --profile ros up` adds the ROS 2 bridge (services/ros2): a ROS 2 node on
 # rmw_zenoh_cpp connects to the same router (tcp/<host>:7447) and sees /rh/joint_states.
+# The bus is secured: the router (docker/router.json5) admits only the users of
+# secrets/bus_users.txt and lets each do only its part; every service logs in with its own
+# password (a compose secret). Make them first: `manifolds secure credentials`
+# (docs/operations.md, "Running it securely").
 name: manipulation-manifolds
 
 x-service: &service
@@ -13,6 +17,7 @@ x-service: &service
   restart: unless-stopped
   environment: &service-env
     MM_BUS_CONNECT: tcp/router:7447
+    MM_BUS_PASSWORD_FILE: /run/secrets/bus_password
     MM_STORE_URL: http://store:8070
   depends_on: &service-deps
     router:
@@ -22,7 +27,13 @@ services:
   router:
     image: eclipse/zenoh:1.10.2
     init: true
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    command: ["--config", "/etc/zenoh/router.json5", "--listen", "tcp/0.0.0.0:7447",
+              "--no-multicast-scouting", "--rest-http-port", "8000"]
+    volumes:
+      - ./docker/router.json5:/etc/zenoh/router.json5:ro
+    secrets:
+      - source: bus_users
+        target: bus_users
     ports:
       - "${MM_BIND_ADDRESS:-127.0.0.1}:7447:7447"
     healthcheck:
@@ -48,8 +59,12 @@ services:
   store:
     <<: *service
     command: ["python", "-m", "services.store"]
+    secrets:
+      - source: bus_password_store
+        target: bus_password
     environment:
       <<: *service-env
+      MM_BUS_USERNAME: store
       MM_STORE_HOST: 0.0.0.0
       MM_STORE_PORT: "8070"
       MM_STORE_DATABASE_URL: postgresql+psycopg://manifolds:manifolds@postgres:5432/manifolds
@@ -69,8 +84,12 @@ services:
   physics:
     <<: *service
     command: ["python", "-m", "services.physics"]
+    secrets:
+      - source: bus_password_physics
+        target: bus_password
     environment:
       <<: *service-env
+      MM_BUS_USERNAME: physics
       MM_PHYSICS_SPEED: "1"
     healthcheck:
       <<: &alive-check
@@ -82,8 +101,12 @@ services:
   datasource:
     <<: *service
     command: ["python", "-m", "services.datasource"]
+    secrets:
+      - source: bus_password_datasource
+        target: bus_password
     environment:
       <<: *service-env
+      MM_BUS_USERNAME: datasource
       MM_DATA_DIR: /data  # `out` names in record requests land here
     volumes:
       - demos:/data
@@ -98,8 +121,12 @@ services:
   trainer:
     <<: *service
     command: ["python", "-m", "services.trainer"]
+    secrets:
+      - source: bus_password_trainer
+        target: bus_password
     environment:
       <<: *service-env
+      MM_BUS_USERNAME: trainer
       MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
       MM_DATA_DIR: /data  # `dataset` names in train requests are read from here
     volumes:
@@ -115,6 +142,12 @@ services:
   controller:
     <<: *service
     command: ["python", "-m", "services.controller"]
+    secrets:
+      - source: bus_password_controller
+        target: bus_password
+    environment:
+      <<: *service-env
+      MM_BUS_USERNAME: controller
     depends_on:
       <<: *service-deps
       store:
@@ -129,8 +162,12 @@ services:
     <<: *service
     profiles: ["ros"]
     command: ["python", "-m", "services.ros2"]
+    secrets:
+      - source: bus_password_ros2
+        target: bus_password
     environment:
       <<: *service-env
+      MM_BUS_USERNAME: ros2
       MM_ROS2_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
     depends_on:
       <<: *service-deps
@@ -143,3 +180,20 @@ services:
 volumes:
   pgdata:
   demos:
+
+# `manifolds secure credentials` writes these (MM_SECRETS_DIR to keep them elsewhere).
+secrets:
+  bus_users:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_users.txt
+  bus_password_store:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_store.txt
+  bus_password_physics:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_physics.txt
+  bus_password_datasource:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_datasource.txt
+  bus_password_trainer:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_trainer.txt
+  bus_password_controller:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_controller.txt
+  bus_password_ros2:
+    file: ${MM_SECRETS_DIR:-./secrets}/bus_password_ros2.txt

@@ -40,8 +40,8 @@ class BusError(UnavailableError):
     """The bus could not be reached or used; the message names the setting to fix."""
 
 
-def _base_config(mode: str, lease_ms: int) -> zenoh.Config:
-    conf = zenoh.Config()
+def _base_config(mode: str, lease_ms: int, conf: zenoh.Config | None = None) -> zenoh.Config:
+    conf = conf or zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     # Explicit wiring only: no multicast discovery, and no gossip (else clients
     # behind the router would find each other and bypass it).
@@ -56,11 +56,29 @@ def client_config(settings: BusSettings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     conf.insert_json5("connect/timeout_ms", str(int(settings.connect_timeout_ms)))
     conf.insert_json5("connect/exit_on_failure", "true")
+    if settings.username is not None and settings.password is not None:
+        credentials = {"user": settings.username, "password": settings.password.get_secret_value()}
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials))
+    if settings.tls_root_ca is not None:
+        conf.insert_json5(
+            "transport/link/tls/root_ca_certificate", json.dumps(str(settings.tls_root_ca))
+        )
     return conf
 
 
 def router_config(settings: RouterSettings) -> zenoh.Config:
-    conf = _base_config("router", settings.lease_ms)
+    """Router mode on ``MM_ROUTER_LISTEN``, on top of ``MM_ROUTER_CONFIG`` when set (its
+    authentication, access control and TLS sections; listen and lease come from the
+    settings)."""
+    base = None
+    if settings.config is not None:
+        try:
+            base = zenoh.Config.from_file(str(settings.config))
+        except zenoh.ZError as exc:
+            raise BusError(
+                f"MM_ROUTER_CONFIG={settings.config} is not a valid Zenoh config: {exc}"
+            ) from None
+    conf = _base_config("router", settings.lease_ms, base)
     conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("listen/exit_on_failure", "true")
     return conf
@@ -83,10 +101,16 @@ def open_session(settings: BusSettings | None = None) -> zenoh.Session:
     try:
         return zenoh.open(client_config(settings))
     except zenoh.ZError as exc:
+        as_user = f" as MM_BUS_USERNAME={settings.username}" if settings.username else ""
+        hint = (
+            "wrong MM_BUS_USERNAME / MM_BUS_PASSWORD?"
+            if settings.username
+            else "a secured router needs MM_BUS_USERNAME / MM_BUS_PASSWORD"
+        )
         raise BusError(
-            f"cannot reach the Zenoh router at MM_BUS_CONNECT={','.join(settings.connect)} "
-            f"within {settings.connect_timeout_ms} ms (is `manifolds router` running?): "
-            f"{str(exc).split(' at ')[0]}"
+            f"cannot reach the Zenoh router at MM_BUS_CONNECT={','.join(settings.connect)}"
+            f"{as_user} within {settings.connect_timeout_ms} ms (is `manifolds router` "
+            f"running? {hint}): {str(exc).split(' at ')[0]}"
         ) from None
 
 
@@ -102,8 +126,9 @@ def open_router(settings: RouterSettings | None = None) -> zenoh.Session:
     """A Zenoh session in router mode listening on ``MM_ROUTER_LISTEN``."""
     settings = settings or RouterSettings()
     _init_zenoh_log()
+    conf = router_config(settings)
     try:
-        return zenoh.open(router_config(settings))
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         raise BusError(
             f"cannot listen on MM_ROUTER_LISTEN={','.join(settings.listen)} "
@@ -199,7 +224,11 @@ def query(
     """One request/reply; raises BusError with the replier's error or on silence."""
     replies = list(session.get(key, payload=payload, timeout=timeout_s))
     if not replies:
-        raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
+        # A secured router drops a query its sender may not make: it looks like silence.
+        raise BusError(
+            f"no reply from {key} within {timeout_s} s (is the service running? on a secured "
+            "bus: may MM_BUS_USERNAME ask it?)"
+        )
     reply = replies[0]
     if reply.ok is not None:
         return reply.ok.payload.to_bytes()

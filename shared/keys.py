@@ -252,6 +252,27 @@ def ros2_liveliness_all(domain_id: int) -> str:
     return f"{ROS2_LIVELINESS_ROOT}/{_domain(domain_id)}/**"
 
 
+# --- wildcards over every hand / instance (access-control rules, shared/bus_access.py) -----
+ROOT_ALL = f"{ROOT}/**"
+HAND_TARGET_ALL = f"{ROOT}/hand/*/target"
+HAND_STATE_ALL = f"{ROOT}/hand/*/state"
+CONTROLLER_TURN_ALL = f"{ROOT}/controller/*/turn"
+PROBE_IN_ALL = f"{ROOT}/probe/*/in"
+PROBE_OUT_ALL = f"{ROOT}/probe/*/out"
+
+
+def physics_any(op: str) -> str:
+    """Operation ``op`` of every hand's physics: ``mm/physics/*/<op>``."""
+    if op not in PHYSICS_OPS:
+        raise ValueError(f"unknown physics operation {op!r}; one of {sorted(PHYSICS_OPS)}")
+    return f"{ROOT}/physics/*/{op}"
+
+
+def ros2_data_all(domain_id: int) -> str:
+    """Every ROS 2 topic and service of a domain: ``<domain>/**``."""
+    return f"{_domain(domain_id)}/**"
+
+
 def documented_examples() -> list[str]:
     """One concrete key per family, with the default hand/task (used by the docs test)."""
     return [

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn, TypeVar
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from shared import keys
@@ -54,8 +54,32 @@ class BusSettings(MMSettings):
     # A short link lease makes a frozen peer visible (liveliness) in about a second.
     lease_ms: int = Field(default=1000, ge=200, le=60_000)
     instance: str = Field(default="main", pattern=keys.CHUNK_PATTERN)
+    # Credentials for a secured router (transport/auth/usrpwd; docs/operations.md).
+    username: str | None = Field(default=None, pattern=r"^[A-Za-z0-9_.\-]+$")
+    password: SecretStr | None = Field(default=None, description="or MM_BUS_PASSWORD_FILE")
+    password_file: Path | None = Field(default=None, description="a file holding the password")
+    tls_root_ca: Path | None = Field(
+        default=None, description="CA certificate (PEM) that signed the router's tls/ certificate"
+    )
 
     _split = field_validator("connect", mode="before")(_split_endpoints)
+
+    @model_validator(mode="after")
+    def _credentials(self) -> BusSettings:
+        if self.password_file is not None:
+            if self.password is not None:
+                raise ValueError("set MM_BUS_PASSWORD or MM_BUS_PASSWORD_FILE, not both")
+            try:
+                self.password = SecretStr(self.password_file.read_text().strip())
+            except OSError as exc:
+                raise ValueError(f"MM_BUS_PASSWORD_FILE: cannot read it: {exc}") from None
+        if (self.username is None) != (self.password is None):
+            raise ValueError(
+                "MM_BUS_USERNAME and MM_BUS_PASSWORD (or MM_BUS_PASSWORD_FILE) go together"
+            )
+        if self.tls_root_ca is not None and not self.tls_root_ca.is_file():
+            raise ValueError(f"MM_BUS_TLS_ROOT_CA: no file {self.tls_root_ca}")
+        return self
 
 
 class RouterSettings(MMSettings):
@@ -68,8 +92,17 @@ class RouterSettings(MMSettings):
         description="listen endpoint(s), comma-separated",
     )
     lease_ms: int = Field(default=1000, ge=200, le=60_000)
+    # Zenoh config file (json5) with the security sections: usrpwd, access_control, tls.
+    config: Path | None = Field(default=None, description="router config file (json5)")
 
     _split = field_validator("listen", mode="before")(_split_endpoints)
+
+    @field_validator("config")
+    @classmethod
+    def _config_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"no file {v}")
+        return v
 
 
 class DataSettings(MMSettings):
@@ -119,8 +152,9 @@ def load(cls: type[S], **overrides: Any) -> S:
     except ValidationError as exc:
         prefix = cls.model_config.get("env_prefix", "")
         err = exc.errors(include_url=False)[0]
-        field = str(err["loc"][0]) if err.get("loc") else "?"
-        variable = f"{prefix}{field}".upper()
+        if not err.get("loc"):  # a rule across fields: its message names the variables
+            raise SettingsError(f"invalid settings {prefix}*: {err['msg']}") from None
+        variable = f"{prefix}{err['loc'][0]}".upper()
         raise SettingsError(f"invalid setting {variable}: {err['msg']}") from None
 
 

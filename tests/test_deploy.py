@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,16 @@ def _compose_binary() -> Path:
     binary = Path(compose.__file__).parent / "docker-compose"
     assert binary.exists(), "compose-go binary missing (dev dependency compose-go)"
     return binary
+
+
+def compose_config(*args: str) -> dict:
+    """compose.yaml as the Compose v2 parser resolves it (``args``: e.g. a profile)."""
+    result = subprocess.run(
+        [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), *args, "config",
+         "--format", "json"],
+        capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
+    )  # fmt: skip
+    return json.loads(result.stdout)
 
 
 def test_compose_file_is_valid():
@@ -45,13 +56,7 @@ def test_compose_parser_catches_mistakes(tmp_path):
 
 
 def test_compose_runs_every_service_with_healthchecks():
-    result = subprocess.run(
-        [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), "config", "--format", "json"],
-        capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
-    )  # fmt: skip
-    import json
-
-    services = json.loads(result.stdout)["services"]
+    services = compose_config()["services"]
     for name in ("router", "postgres", "store", "physics", "datasource", "trainer", "controller"):
         assert name in services
         assert "healthcheck" in services[name], name
@@ -63,18 +68,8 @@ def test_compose_runs_every_service_with_healthchecks():
 
 
 def test_compose_ros_profile_adds_the_bridge():
-    def config(*profile: str) -> dict:
-        result = subprocess.run(
-            [str(_compose_binary()), "-f", str(REPO / "compose.yaml"), *profile, "config",
-             "--format", "json"],
-            capture_output=True, text=True, cwd=REPO, timeout=60, check=True,
-        )  # fmt: skip
-        import json
-
-        return json.loads(result.stdout)["services"]
-
-    assert "ros2" not in config()
-    ros2 = config("--profile", "ros")["ros2"]
+    assert "ros2" not in compose_config()["services"]
+    ros2 = compose_config("--profile", "ros")["services"]["ros2"]
     assert ros2["command"] == ["python", "-m", "services.ros2"]
     assert "healthcheck" in ros2 and "physics" in ros2["depends_on"]
 

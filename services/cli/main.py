@@ -19,6 +19,7 @@ from shared.util import module_exists
 # command -> module; order is the order of ``manifolds --help``.
 COMMANDS: dict[str, str] = {
     "router": "services.cli.router",
+    "secure": "services.cli.secure",
     "up": "services.cli.up",
     "status": "services.cli.status",
     "log": "services.cli.log",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 
 from shared.bus import BusError, open_router, shutdown_on_signals
@@ -10,6 +11,19 @@ from shared.settings import RouterSettings, load
 
 HELP = "run the Zenoh router every service connects to (MM_ROUTER_LISTEN)"
 log = logging.getLogger("mm.router")
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint (``tcp/127.0.0.1:7447``, ``tls/[::1]:7447``...) listens on
+    loopback only."""
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0].split("?", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +36,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     overrides = {"listen": args.listen} if getattr(args, "listen", None) else {}
     settings = load(RouterSettings, **overrides)
+    if settings.config is None:
+        exposed = [e for e in settings.listen if not is_loopback(e)]
+        if exposed:
+            log.error(
+                "refusing to listen on %s without MM_ROUTER_CONFIG (authentication and "
+                "access control): an open bus stays on loopback (docs/operations.md)",
+                ",".join(exposed),
+            )
+            return 2
+        log.warning(
+            "open bus: no authentication or access control (no MM_ROUTER_CONFIG), loopback "
+            "only; `manifolds up --secure` for a secured one"
+        )
     with shutdown_on_signals() as stop:
         try:
             session = open_router(settings)

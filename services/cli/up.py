@@ -16,7 +16,9 @@ import argparse
 import logging
 import sys
 import time
+from pathlib import Path
 
+from shared import bus_access
 from shared.bus import BusError, open_session, shutdown_on_signals
 from shared.settings import BusSettings, RouterSettings, load
 from shared.supervisor import Child, Supervisor
@@ -54,6 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=60.0, help="seconds to wait for each child to be alive"
     )
     parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="authenticated, access-controlled bus: credentials and router config in "
+        "--secure-dir (made if missing), each service under its own user",
+    )
+    parser.add_argument(
+        "--secure-dir", type=Path, default=Path("secrets"), help="default: ./secrets"
+    )
+    parser.add_argument(
         "--exit-when-up",
         action="store_true",
         help="stop everything as soon as all children are alive (smoke test)",
@@ -83,6 +94,37 @@ def _children(args: argparse.Namespace) -> list[Child]:
     return children
 
 
+def _secure(args: argparse.Namespace, children: list[Child], router: Child | None) -> BusSettings:
+    """Credentials for every child (its own user) and the router's config; the launcher's
+    own session is the operator's."""
+    directory: Path = args.secure_dir
+    files = bus_access.write_credentials(directory)
+    for child in children:
+        user = child.service or ""
+        if user not in files:
+            raise SystemExit(f"error: no bus user for {child.name} (shared/bus_access.py)")
+        child.env = {
+            **(child.env or {}),
+            "MM_BUS_USERNAME": user,
+            "MM_BUS_PASSWORD_FILE": str(files[user].resolve()),
+        }
+    if router is not None:
+        config = directory / "router.json5"
+        dictionary = str((directory / bus_access.DICTIONARY_NAME).resolve())
+        text = bus_access.render_json5(
+            bus_access.router_security(dictionary), "written by manifolds up --secure"
+        )
+        config.write_text(text)
+        router.env = {"MM_ROUTER_CONFIG": str(config.resolve())}
+    log.info(
+        "secured bus: credentials in %s/; for the CLI: MM_BUS_USERNAME=evaluation "
+        "MM_BUS_PASSWORD_FILE=%s",
+        directory,
+        files["evaluation"],
+    )
+    return load(BusSettings, username="operator", password_file=files["operator"].resolve())
+
+
 def run(args: argparse.Namespace) -> int:
     bus = load(BusSettings)
     router_settings = load(RouterSettings)
@@ -91,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_router:
         router = Child("router", [sys.executable, "-m", "services.cli.router"])
         router.ready_marker = "router ready"
+    if args.secure:
+        bus = _secure(args, children, router)
     t0 = time.monotonic()
     supervisor = Supervisor()
     with shutdown_on_signals() as stop:
