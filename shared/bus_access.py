@@ -192,9 +192,11 @@ def _dump(value: Any, indent: str = "") -> str:
     # JSON, but a list of plain values or a small object on one line: readable rules
     inner = indent + "  "
     flat = json.dumps(value)
-    if not isinstance(value, dict | list) or len(indent) + len(flat) <= 96:
-        if not isinstance(value, list) or all(not isinstance(v, dict | list) for v in value):
-            return flat
+    short = not isinstance(value, dict | list) or len(indent) + len(flat) <= 96
+    if short and (
+        not isinstance(value, list) or all(not isinstance(v, dict | list) for v in value)
+    ):
+        return flat
     if isinstance(value, list):
         return "[\n" + ",\n".join(inner + _dump(v, inner) for v in value) + f"\n{indent}]"
     items = (f"{inner}{json.dumps(k)}: {_dump(v, inner)}" for k, v in value.items())
