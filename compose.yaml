@@ -27,8 +27,10 @@ services:
   router:
     image: eclipse/zenoh:1.10.2
     init: true
+    # The REST plugin (health check only) runs inside the router, past its access control:
+    # bound to the container's loopback, so no other container reaches it.
     command: ["--config", "/etc/zenoh/router.json5", "--listen", "tcp/0.0.0.0:7447",
-              "--no-multicast-scouting", "--rest-http-port", "8000"]
+              "--no-multicast-scouting", "--rest-http-port", "127.0.0.1:8000"]
     volumes:
       - ./docker/router.json5:/etc/zenoh/router.json5:ro
     secrets:

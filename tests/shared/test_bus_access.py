@@ -94,6 +94,10 @@ def test_compose_services_log_in_as_themselves():
         assert service["secrets"] == [{"source": f"bus_password_{name}", "target": "bus_password"}]
     router = config["services"]["router"]
     assert "/etc/zenoh/router.json5" in router["command"]
+    # the REST plugin bypasses access control: loopback of the router's container only
+    assert router["command"][router["command"].index("--rest-http-port") + 1].startswith(
+        "127.0.0.1:"
+    )
     assert any(
         v["source"].endswith("docker/router.json5") and v["read_only"] for v in router["volumes"]
     )
@@ -126,3 +130,11 @@ def test_bus_settings_credentials(tmp_path, monkeypatch):
     monkeypatch.delenv("MM_BUS_PASSWORD_FILE")
     with pytest.raises(SettingsError, match="MM_BUS_USERNAME and MM_BUS_PASSWORD"):
         load(BusSettings)
+
+
+def test_operations_doc_lists_every_user():
+    text = (REPO / "docs" / "operations.md").read_text()
+    section = text[text.index("## Running it securely") :]
+    table = [line for line in section.splitlines() if line.startswith("| `")]
+    listed = {name for line in table for name in re.findall(r"`([a-z0-9-]+)`", line.split("|")[1])}
+    assert listed == set(bus_access.USERS)
