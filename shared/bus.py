@@ -12,6 +12,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -222,13 +223,18 @@ def query(
     session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 10.0
 ) -> bytes:
     """One request/reply; raises BusError with the replier's error or on silence."""
+    t0 = time.monotonic()
     replies = list(session.get(key, payload=payload, timeout=timeout_s))
     if not replies:
-        # A secured router drops a query its sender may not make: it looks like silence.
-        raise BusError(
-            f"no reply from {key} within {timeout_s} s (is the service running? on a secured "
-            "bus: may MM_BUS_USERNAME ask it?)"
-        )
+        waited = time.monotonic() - t0
+        if waited < timeout_s / 2:
+            # Empty at once: no queryable matches, or a secured router dropped a query its
+            # sender may not make (the two look alike to the client).
+            raise BusError(
+                f"nobody answers {key} (no reply after {waited:.1f} s): is the service "
+                "running? On a secured bus: may MM_BUS_USERNAME ask it?"
+            )
+        raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
     reply = replies[0]
     if reply.ok is not None:
         return reply.ok.payload.to_bytes()

@@ -9,10 +9,11 @@ testable without a router.
 The policy (docs/operations.md, "Running it securely"):
 
 * every user is a service (``physics``, ``controller``...) or a person at the CLI
-  (``operator``: record, train, turn, status, log, probes; ``evaluation``: the operator's
-  rights plus resetting and stepping physics, for ``manifolds turn --radius``,
-  ``evaluate``, ``demo``); ``ros2-node`` is a ROS 2 node on rmw_zenoh talking to the
-  bridge (on the ROS 2 domain the config was made for);
+  (``operator``: ask the datasource to record, the trainer to train, the controller to
+  turn; status, log, probes; ``evaluation``: the operator's rights plus resetting and
+  stepping physics, for the commands that drive physics themselves: ``manifolds record``,
+  ``turn --radius``, ``evaluate``, ``demo``); ``ros2-node`` is a ROS 2 node on rmw_zenoh
+  talking to the bridge (on the ROS 2 domain the config was made for);
 * anyone authenticated may read: subscribe, ask who is alive, query physics' ``info``
   and ``render``; the router delivers (egress) everything the rules let in;
 * what a user may send (ingress) is listed per user below, default deny: only the
