@@ -85,13 +85,14 @@ def test_every_launched_service_has_a_user():
 def test_compose_services_log_in_as_themselves():
     from tests.test_deploy import compose_config
 
-    config = compose_config("--profile", "ros")
+    config = compose_config("--profile", "ros", "--profile", "workers")
     for name, service in config["services"].items():
         if name in ("router", "postgres"):
             continue
-        assert service["environment"]["MM_BUS_USERNAME"] == name
+        user = {"physics-worker": "physics"}.get(name, name)
+        assert service["environment"]["MM_BUS_USERNAME"] == user
         assert service["environment"]["MM_BUS_PASSWORD_FILE"] == "/run/secrets/bus_password"
-        assert service["secrets"] == [{"source": f"bus_password_{name}", "target": "bus_password"}]
+        assert service["secrets"] == [{"source": f"bus_password_{user}", "target": "bus_password"}]
     router = config["services"]["router"]
     assert "/etc/zenoh/router.json5" in router["command"]
     # the REST plugin bypasses access control: loopback of the router's container only
