@@ -6,6 +6,10 @@ is reported loudly and not restarted. Ctrl-C / SIGTERM stops every child
 (SIGTERM, then SIGKILL after a grace period); children also get SIGTERM from
 the kernel if the launcher itself is killed, so none is left orphaned.
 
+``--secure`` runs them on an authenticated, access-controlled bus: credentials for every
+service (``shared.bus_access``; made once in ``--secure-dir``), the router started with
+the generated config, each child logged in as itself (docs/operations.md).
+
 The supervision itself is :class:`shared.supervisor.Supervisor` (``manifolds demo``
 uses it too).
 """
