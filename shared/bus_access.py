@@ -51,7 +51,7 @@ MESSAGES = (
 READ_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
 
 #: physics operations by who may ask for them (every op in keys.PHYSICS_OPS is in one)
-PHYSICS_DRIVE_OPS = ("reset", "step")  # change the scene: the lease-holding kinds only
+PHYSICS_DRIVE_OPS = ("reset", "step", "lease")  # drive the hand: the lease-holding kinds only
 PHYSICS_READ_OPS = ("info", "render")  # anyone authenticated
 PHYSICS_PUBLISHED_OPS = ("events",)  # published by physics, not a queryable
 
@@ -119,7 +119,12 @@ def grants(ros_domain: int = DEFAULT_ROS_DOMAIN) -> dict[str, tuple[Grant, ...]]
             _serve(keys.CONTROLLER_TURN_ALL),
             _alive("controller"),
         ),
-        "ros2": (_put(keys.HAND_TARGET_ALL), _alive("ros2"), _ros_space(ros_domain)),
+        "ros2": (
+            _put(keys.HAND_TARGET_ALL),
+            _ask("lease", keys.physics_any("lease")),  # its targets come under a lease
+            _alive("ros2"),
+            _ros_space(ros_domain),
+        ),
         "datasource": (
             _put(keys.DEMOS_ALL),
             _ask("drive", *drive),
