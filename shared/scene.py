@@ -115,7 +115,7 @@ class Scene:
         return {
             "params": self.params.as_dict(),
             "timestep": float(self.model.opt.timestep),
-            "cap_centre": [float(v) for v in CAP_CENTRE],
+            "cap_centre": [float(v) for v in cap_centre(self.params)],
             "cap_radius": self.params.cap_radius,
             "cap_height": self.params.cap_height,
             "neck_radius": NECK_RADIUS_FRACTION * self.params.cap_radius,
@@ -124,6 +124,12 @@ class Scene:
             "n_joints": hm.N_JOINTS,
             "n_actuators": int(self.model.nu),
         }
+
+
+def cap_centre(params: SceneParams) -> np.ndarray:
+    """Where the cap's centre is with the scene's bottle offset [m] (the nominal place
+    ``CAP_CENTRE`` is what the controller knows)."""
+    return CAP_CENTRE + np.array([params.bottle_x_mm, params.bottle_y_mm, 0.0]) / 1000.0
 
 
 def open_posture() -> np.ndarray:
@@ -182,7 +188,8 @@ def build_spec(params: SceneParams) -> mujoco.MjSpec:
     shoulder = cap_bottom - NECK_LENGTH
     bottle_r = max(0.03, r + 0.004)
 
-    bottle = world.add_body(name="bottle", pos=[CAP_CENTRE[0], CAP_CENTRE[1], 0.0])
+    centre = cap_centre(params)
+    bottle = world.add_body(name="bottle", pos=[centre[0], centre[1], 0.0])
     bottle.add_geom(
         name="bottle:body",
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -206,8 +213,8 @@ def build_spec(params: SceneParams) -> mujoco.MjSpec:
         name=CAP_JOINT,
         type=mujoco.mjtJoint.mjJNT_HINGE,
         axis=[0, 0, 1],
-        damping=params.damping,
-        frictionloss=params.friction_torque,
+        damping=params.damping * params.resistance_scale,
+        frictionloss=params.friction_torque * params.resistance_scale,
         armature=CAP_ARMATURE,
     )
     cap.add_geom(
@@ -216,7 +223,7 @@ def build_spec(params: SceneParams) -> mujoco.MjSpec:
         size=[r, h / 2, 0],
         rgba=[0.85, 0.25, 0.2, 1.0],
         condim=4,
-        friction=[1.0, 0.005, 0.0001],
+        friction=[params.cap_friction_scale, 0.005, 0.0001],
         density=500.0,
         contype=1,
         conaffinity=1,

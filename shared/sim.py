@@ -9,6 +9,7 @@ controller's in-process runners step it directly.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from typing import Any
 
 import mujoco
@@ -105,6 +106,12 @@ class HandSim:
         mujoco.mj_forward(self.model, self.data)
         self.target = q0.copy()
         self._ctrl = hm.posture_to_controls(q0)
+        # Perturbations: command latency (targets wait in a queue, in sim time) and
+        # joint-state noise (seeded per scene: the same reset reports the same noise).
+        self._latency_s = params.latency_ms / 1000.0
+        self._delayed: deque[tuple[float, np.ndarray]] = deque()
+        self._noise = np.radians(params.joint_noise_deg)
+        self._noise_rng = np.random.default_rng([params.seed or 0, 15])
         self._warnings = 0
         self._tip_of_geom = {g: tip for tip, g in self.scene.tip_geoms.items()}
 
@@ -119,7 +126,11 @@ class HandSim:
     def set_target(self, q: np.ndarray) -> None:
         """Set the 24-D joint target [rad] (validated, clamped to ranges)."""
         self.target = hm.clamp_to_ranges(hm.validate_posture(q))
-        self._ctrl = hm.posture_to_controls(self.target)
+        ctrl = hm.posture_to_controls(self.target)
+        if self._latency_s > 0:
+            self._delayed.append((self.data.time + self._latency_s - 1e-9, ctrl))
+            return
+        self._ctrl = ctrl
         self.data.ctrl[self.scene.actuator_ids] = self._ctrl
 
     def hold(self) -> None:
@@ -133,8 +144,15 @@ class HandSim:
         """Advance ``n`` steps under the current target; raises :class:`Blowup`."""
         m, d = self.model, self.data
         d.ctrl[self.scene.actuator_ids] = self._ctrl
-        for _ in range(n):
-            mujoco.mj_step(m, d)
+        if self._delayed:
+            for _ in range(n):  # step by step: a delayed target lands at its own time
+                while self._delayed and self._delayed[0][0] <= d.time:
+                    self._ctrl = self._delayed.popleft()[1]
+                    d.ctrl[self.scene.actuator_ids] = self._ctrl
+                mujoco.mj_step(m, d)
+        else:
+            for _ in range(n):
+                mujoco.mj_step(m, d)
         self.steps += n
         try:
             self._warnings = check_stable(d, self._warnings)
@@ -167,9 +185,12 @@ class HandSim:
 
     def state(self) -> HandState:
         d = self.data
+        q = self.posture()
+        if self._noise > 0:
+            q = q + self._noise_rng.normal(0.0, self._noise, q.shape)
         return HandState.model_construct(
             t=float(d.time),
-            q=[float(v) for v in self.posture()],
+            q=[float(v) for v in q],
             cap_angle=float(d.qpos[self.scene.cap_qpos]),
             cap_velocity=float(d.qvel[self.scene.cap_dof]),
             contacts=self.contacts(),
@@ -193,6 +214,12 @@ class HandSim:
             friction_torque=p.friction_torque,
             damping=p.damping,
             seed=p.seed,
+            bottle_x_mm=p.bottle_x_mm,
+            bottle_y_mm=p.bottle_y_mm,
+            cap_friction_scale=p.cap_friction_scale,
+            resistance_scale=p.resistance_scale,
+            joint_noise_deg=p.joint_noise_deg,
+            latency_ms=p.latency_ms,
             timestep=info["timestep"],
             cap_centre=info["cap_centre"],
             neck_radius=info["neck_radius"],

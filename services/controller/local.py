@@ -23,9 +23,18 @@ class LocalHandLink:
     1 ms of wall time at 4x is 2 states of 2 ms)."""
 
     def __init__(
-        self, cap_radius_cm: float, steps_per_state: int = 2, seed: int = 0, delay_states: int = 0
+        self,
+        cap_radius_cm: float | sc.SceneParams,
+        steps_per_state: int = 2,
+        seed: int = 0,
+        delay_states: int = 0,
     ) -> None:
-        self.sim = HandSim(sc.SceneParams(cap_radius_cm=cap_radius_cm, seed=seed))
+        params = (
+            cap_radius_cm
+            if isinstance(cap_radius_cm, sc.SceneParams)
+            else sc.SceneParams(cap_radius_cm=cap_radius_cm, seed=seed)
+        )  # a whole scene (perturbations included) or just a radius
+        self.sim = HandSim(params)
         self.steps_per_state = steps_per_state
         self.sent = 0
         self.delay_states = delay_states

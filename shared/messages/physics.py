@@ -13,10 +13,15 @@ from pydantic import Field, field_validator
 from shared.hand_model import FINGERTIPS
 from shared.messages.core import FiniteFloat, Joints, KeyChunk, Message, Posture, Request
 from shared.tasks.cap_turning import (
+    BOTTLE_OFFSET_MM_RANGE,
+    CAP_FRICTION_SCALE_RANGE,
     CAP_HEIGHT_CM_RANGE,
     CAP_RADIUS_CM_RANGE,
     DAMPING_RANGE,
     FRICTION_TORQUE_RANGE,
+    JOINT_NOISE_DEG_RANGE,
+    LATENCY_MS_RANGE,
+    RESISTANCE_SCALE_RANGE,
 )
 from shared.tasks.door_opening import DOOR_POS_BOX, DOOR_POS_NAMES
 
@@ -73,6 +78,10 @@ class HandState(Message):
 
 
 # --- reset ------------------------------------------------------------------------------
+def _Bounded(bounds: tuple[float, float], description: str) -> Any:  # noqa: N802 - a type
+    return Annotated[FiniteFloat, Field(ge=bounds[0], le=bounds[1], description=description)]
+
+
 class ResetRequest(Request):
     """``mm/physics/<hand>/reset`` request: a new scene (omitted fields take defaults)."""
 
@@ -94,6 +103,13 @@ class ResetRequest(Request):
     q: Joints | None = Field(
         default=None, description="initial posture [rad] (default: the open posture)"
     )
+    # perturbations (shared.tasks.cap_turning.SceneParams says what each does)
+    bottle_x_mm: _Bounded(BOTTLE_OFFSET_MM_RANGE, "bottle x offset [mm]") = 0.0
+    bottle_y_mm: _Bounded(BOTTLE_OFFSET_MM_RANGE, "bottle y offset [mm]") = 0.0
+    cap_friction_scale: _Bounded(CAP_FRICTION_SCALE_RANGE, "x cap sliding friction") = 1.0
+    resistance_scale: _Bounded(RESISTANCE_SCALE_RANGE, "x hinge friction and damping") = 1.0
+    joint_noise_deg: _Bounded(JOINT_NOISE_DEG_RANGE, "joint-state noise std [deg]") = 0.0
+    latency_ms: _Bounded(LATENCY_MS_RANGE, "command latency [ms of sim time]") = 0.0
 
 
 class DoorResetRequest(Request):
@@ -141,6 +157,12 @@ class SceneDescription(Message):
     friction_torque: FiniteFloat
     damping: FiniteFloat
     seed: int | None
+    bottle_x_mm: FiniteFloat = 0.0
+    bottle_y_mm: FiniteFloat = 0.0
+    cap_friction_scale: FiniteFloat = 1.0
+    resistance_scale: FiniteFloat = 1.0
+    joint_noise_deg: FiniteFloat = 0.0
+    latency_ms: FiniteFloat = 0.0
     timestep: FiniteFloat = Field(description="[s]")
     cap_centre: list[FiniteFloat] = Field(description="world position of the cap centre [m]")
     neck_radius: FiniteFloat = Field(description="[m]")

@@ -37,6 +37,12 @@ CAP_RADIUS_CM_RANGE = (1.0, 4.0)
 CAP_HEIGHT_CM_RANGE = (0.5, 4.0)
 FRICTION_TORQUE_RANGE = (0.0, 0.5)  # [N m]
 DAMPING_RANGE = (0.0, 0.5)  # [N m s / rad]
+# Perturbations a reset may set (issue 15): what a real bottle and hand vary in.
+BOTTLE_OFFSET_MM_RANGE = (-5.0, 5.0)  # bottle x / y off its nominal place [mm]
+CAP_FRICTION_SCALE_RANGE = (0.5, 2.0)  # x the cap's sliding friction coefficient (1.0)
+RESISTANCE_SCALE_RANGE = (0.5, 3.0)  # x the hinge's friction torque and damping
+JOINT_NOISE_DEG_RANGE = (0.0, 5.0)  # std of the noise on the reported joint angles [deg]
+LATENCY_MS_RANGE = (0.0, 200.0)  # a target takes effect this long after it arrives [ms]
 
 CAMERAS: tuple[str, ...] = ("front", "side", "top", "closeup", "thumb")
 
@@ -58,7 +64,16 @@ class SceneParams:
         friction_torque: dry friction torque of the cap hinge [N m].
         damping: viscous damping of the cap hinge [N m s / rad].
         seed: if given, the hand starts from the open posture plus a small
-            seeded joint jitter (std 0.01 rad); ``None`` starts exactly open.
+            seeded joint jitter (std 0.01 rad); ``None`` starts exactly open. It also
+            seeds the joint-state noise.
+        bottle_x_mm, bottle_y_mm: the bottle (and cap) off its nominal place [mm];
+            the controller is not told.
+        cap_friction_scale: factor on the cap's sliding friction coefficient.
+        resistance_scale: factor on the hinge's friction torque and damping (how hard
+            the cap turns).
+        joint_noise_deg: std of Gaussian noise on the joint angles a state reports [deg]
+            (the simulation itself is not disturbed).
+        latency_ms: a joint target takes effect this long (sim time) after it is set [ms].
     """
 
     cap_radius_cm: float = 2.5
@@ -66,12 +81,24 @@ class SceneParams:
     friction_torque: float = 0.01
     damping: float = 0.002
     seed: int | None = None
+    bottle_x_mm: float = 0.0
+    bottle_y_mm: float = 0.0
+    cap_friction_scale: float = 1.0
+    resistance_scale: float = 1.0
+    joint_noise_deg: float = 0.0
+    latency_ms: float = 0.0
 
     def __post_init__(self) -> None:
         _check("cap_radius_cm", self.cap_radius_cm, CAP_RADIUS_CM_RANGE, "cm")
         _check("cap_height_cm", self.cap_height_cm, CAP_HEIGHT_CM_RANGE, "cm")
         _check("friction_torque", self.friction_torque, FRICTION_TORQUE_RANGE, "N m")
         _check("damping", self.damping, DAMPING_RANGE, "N m s/rad")
+        _check("bottle_x_mm", self.bottle_x_mm, BOTTLE_OFFSET_MM_RANGE, "mm")
+        _check("bottle_y_mm", self.bottle_y_mm, BOTTLE_OFFSET_MM_RANGE, "mm")
+        _check("cap_friction_scale", self.cap_friction_scale, CAP_FRICTION_SCALE_RANGE, "")
+        _check("resistance_scale", self.resistance_scale, RESISTANCE_SCALE_RANGE, "")
+        _check("joint_noise_deg", self.joint_noise_deg, JOINT_NOISE_DEG_RANGE, "deg")
+        _check("latency_ms", self.latency_ms, LATENCY_MS_RANGE, "ms")
         if self.seed is not None and (
             isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0
         ):
@@ -101,7 +128,7 @@ def _check(name: str, value: Any, bounds: tuple[float, float], unit: str) -> Non
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SceneError(name, f"must be a number, got {value!r}")
     if not math.isfinite(value) or not lo <= value <= hi:
-        raise SceneError(name, f"must be within {lo}-{hi} {unit}, got {value!r}")
+        raise SceneError(name, f"must be within {lo}-{hi}{' ' + unit if unit else ''}, got {value!r}")
 
 
 #: the task as the services see it (shared.tasks.get("cap-turning"))
@@ -137,6 +164,11 @@ __all__ = [
     "CAP_RADIUS_CM_RANGE",
     "DAMPING_RANGE",
     "FRICTION_TORQUE_RANGE",
+    "BOTTLE_OFFSET_MM_RANGE",
+    "CAP_FRICTION_SCALE_RANGE",
+    "RESISTANCE_SCALE_RANGE",
+    "JOINT_NOISE_DEG_RANGE",
+    "LATENCY_MS_RANGE",
     "SceneError",
     "SceneParams",
 ]
