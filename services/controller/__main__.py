@@ -20,10 +20,11 @@ import numpy as np
 import zenoh
 
 from services.controller.manifolds import ManifoldCache, ManifoldUnavailable
-from services.controller.runner import ControllerError, TurnRunner
+from services.controller.runner import ControllerError, PhysicsGone, TurnRunner
 from services.controller.settings import ControllerSettings
 from shared import keys
 from shared.bus import (
+    BusError,
     DropCounter,
     Latest,
     accept,
@@ -42,6 +43,7 @@ from shared.messages import (
     encode_joints,
 )
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, StoreClientSettings, load, load_or_fail
 from shared.store_client import StoreClient
 
@@ -116,6 +118,31 @@ class ZenohHandLink:
         return self._physics_up.wait(timeout_s)
 
 
+class LockstepHandLink:
+    """HandLink on a lockstep physics service: each state is one ``step`` request carrying
+    the newest command (what the in-process link does, over the bus). Deterministic, and
+    as fast as physics and transport go: no real-time clock to wait for."""
+
+    def __init__(self, physics: PhysicsClient, control_steps: int) -> None:
+        self.physics = physics
+        self.control_steps = control_steps
+        self.skipped = 0
+        self._pending: list[list[float]] = []
+
+    def next_state(self, timeout_s: float) -> HandState | None:
+        targets, self._pending = self._pending, []
+        try:
+            return self.physics.step(targets, self.control_steps)[-1]
+        except BusError as exc:
+            raise PhysicsGone(f"physics step failed: {exc}") from None
+
+    def send(self, q: np.ndarray) -> None:
+        self._pending = [[float(v) for v in q]]
+
+    def physics_alive(self) -> bool:
+        return True  # a step request that fails raises instead
+
+
 def turn_reply(result) -> TurnReply:
     d = result.to_dict()
     d["cycles"] = [
@@ -138,6 +165,7 @@ class Controller:
         self.settings = settings
         self.drops = DropCounter(log)
         self.link = ZenohHandLink(session, settings, self.drops)
+        self.physics = PhysicsClient(session, settings.hand, timeout_s=settings.state_timeout_s)
         store = load(StoreClientSettings)
         self.cache = ManifoldCache(lambda: StoreClient(store))
         self._busy = threading.Lock()
@@ -192,13 +220,21 @@ class Controller:
             raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
         entry = self.cache.get(request.manifold_name)
         self.link.start_turn()
+        link: ZenohHandLink | LockstepHandLink = self.link
+        try:
+            info = self.physics.info()
+        except BusError as exc:
+            raise ControllerError(f"physics for hand {self.settings.hand}: {exc}") from None
+        if info.clock.clock == "lockstep":  # nothing moves unless asked: drive it by steps
+            link = LockstepHandLink(self.physics, info.control_steps)
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
-        runner = TurnRunner(self.link, self.settings, stop=self.stopping)
-        log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
-                 request.cycles, request.speed)  # fmt: skip
+        runner = TurnRunner(link, self.settings, stop=self.stopping)
+        log.info("turn: %s v%d, %d cycles, speed %.2f, %s loop, %s physics", entry.name,
+                 entry.version, request.cycles, request.speed,
+                 "closed" if request.closed_loop else "open", info.clock.clock)  # fmt: skip
         result = runner.run(
             entry.manifold,
             name=entry.name,
@@ -210,8 +246,9 @@ class Controller:
             cycles=request.cycles,
             speed=request.speed,
             telemetry_path=telemetry,
+            closed_loop=request.closed_loop,
         )
-        result.states_skipped = self.link.skipped
+        result.states_skipped = link.skipped
         if result.states_skipped:
             log.info("skipped %d stale states (the controller fell behind physics)",
                      result.states_skipped)  # fmt: skip

@@ -1,5 +1,7 @@
 """``manifolds evaluate``: seeded, randomised trials of every method through physics.
 
+``--task cap-turning``: :mod:`services.controller.evaluate_cap`.
+
 ``--task door-opening``: each trial is one env episode (200 steps of 10 ms) with the door
 where the env's own reset draws it for that seed; every method runs the same seeds on the
 same physics service in one run. The manifold comes from the store (``--manifold``, by
@@ -20,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from services.controller import cap, evaluate_cap
 from services.controller import door as door_methods
 from shared import dapg, tasks
 from shared.bus import BusError, open_session
@@ -29,6 +32,7 @@ from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings, load
 from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
+from shared.tasks import cap_turning as cap_task
 from shared.tasks import door_opening as door
 
 log = logging.getLogger("mm.evaluate")
@@ -41,34 +45,49 @@ DEFAULT_DOOR_HAND = "door"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", default=door.TASK, choices=[door.TASK], help="the task")
+    parser.add_argument("--task", default=door.TASK, choices=[door.TASK, cap_task.TASK],
+                        help="the task (door-opening)")  # fmt: skip
     parser.add_argument("--trials", type=int, default=100, help="trials per method (100)")
     parser.add_argument("--seed", type=int, default=1000, help="first env seed (1000)")
     parser.add_argument(
         "--methods",
         nargs="+",
-        default=list(door_methods.METHODS),
-        choices=door_methods.METHODS,
-        help="methods to run (default: all)",
+        default=None,
+        help=f"methods to run (default: all; door-opening: {', '.join(door_methods.METHODS)}; "
+        f"cap-turning: {', '.join(cap.METHODS)})",
     )
     parser.add_argument(
         "--manifold",
-        default=DEFAULT_DOOR_MANIFOLD,
-        help=f"store name of the door manifold, NAME or NAME:VERSION ({DEFAULT_DOOR_MANIFOLD}); "
-        "manifold-human uses NAME-human (latest)",
+        default=None,
+        help=f"door-opening: store name of the door manifold, NAME or NAME:VERSION "
+        f"({DEFAULT_DOOR_MANIFOLD}; manifold-human uses NAME-human); cap-turning: the stored "
+        f"NAME-paper and NAME-structured ({evaluate_cap.DEFAULT_MANIFOLD})",
     )
     parser.add_argument(
         "--hand",
-        default=DEFAULT_DOOR_HAND,
-        help=f"physics hand id running the task ({DEFAULT_DOOR_HAND})",
+        default=None,
+        help=f"physics hand id running the task ({DEFAULT_DOOR_HAND}; cap-turning: "
+        f"{evaluate_cap.DEFAULT_HAND})",
     )
-    parser.add_argument("--plot", metavar="PNG", help="write success over door position here")
+    parser.add_argument("--plot", metavar="PNG", help="write success over door position "
+                        "(cap-turning: over radius, offset, friction) here")  # fmt: skip
     parser.add_argument(
         "--trajectories",
         metavar="DIR",
         help="write the first success and first failure of each method as "
         "DIR/<method>-<success|failure>.npz (qpos per step, door position, seed) for replays",
     )
+    cap_opts = parser.add_argument_group("cap-turning")
+    cap_opts.add_argument("--perturb", default="default", choices=list(cap_task.PERTURBATION_LEVELS),
+                          help="perturbation level of the trials' scenes (default)")  # fmt: skip
+    cap_opts.add_argument("--cycles", type=int, default=3, help="turning cycles per trial (3)")
+    cap_opts.add_argument("--dataset", default=None, help="the demonstrations the manifolds were "
+                          f"trained on: success threshold and ProMP ({evaluate_cap.DEFAULT_DATASET})")  # fmt: skip
+    cap_opts.add_argument("--runner", default="bus", choices=["bus", "inprocess"],
+                          help="bus: physics, store and controller services (default); "
+                          "inprocess: the physics logic in this process")  # fmt: skip
+    cap_opts.add_argument("--trials-file", default=None, metavar="JSON",
+                          help=f"every trial, for re-analysis ({evaluate_cap.DEFAULT_TRIALS_FILE})")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
 
@@ -163,6 +182,16 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 1 or args.trials > 10_000:
         print("error: --trials must be within 1..10000", file=sys.stderr)
         return 2
+    if args.task == cap_task.TASK:
+        return evaluate_cap.run(args)
+    args.methods = args.methods or list(door_methods.METHODS)
+    bad = [m for m in args.methods if m not in door_methods.METHODS]
+    if bad:
+        print(f"error: --methods: {', '.join(bad)} not a door-opening method "
+              f"({', '.join(door_methods.METHODS)})", file=sys.stderr)  # fmt: skip
+        return 2
+    args.manifold = args.manifold or DEFAULT_DOOR_MANIFOLD
+    args.hand = args.hand or DEFAULT_DOOR_HAND
     task = tasks.get(args.task)
     demos = prepare(dapg.load(task.demonstrations / VENDORED_FILE))
     manifolds, versions = {}, {}

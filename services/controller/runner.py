@@ -20,6 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
+from services.controller.closed_loop import ClosedLoopTurn
 from services.controller.grasp_phases import radius_at_phase
 from services.controller.policy import (
     CommandClock,
@@ -84,6 +85,10 @@ class TurnResult:
     wall_time_s: float
     telemetry: str | None = None
     states_skipped: int = 0  # stale states the link passed over (it fell behind)
+    closed_loop: bool = False
+    net_rotation_deg: float = 0.0  # cap angle gained from the first contact to the end
+    max_backward_deg: float = 0.0  # largest drop of the cap angle below its running maximum
+    regrasps: int = 0
     success: bool = field(init=False)
 
     def __post_init__(self) -> None:
@@ -180,6 +185,7 @@ class TurnRunner:
         cycles: int,
         speed: float = 1.0,
         telemetry_path: Path | None = None,
+        closed_loop: bool = False,
     ) -> TurnResult:
         wall0 = time.monotonic()
         self._record = telemetry_path is not None  # per-sample rows only when asked for
@@ -201,8 +207,11 @@ class TurnRunner:
         # Grasp: close until thumb + finger touch, press on by squeeze_cm, hold settle_s.
         contact_since: float | None = None
         hold: tuple[np.ndarray, float, float] | None = None
+        caps: list[float] = []  # cap angle of every state from the first contact on
         while True:
             state = self._state()
+            if caps or any(state.touching().values()):
+                caps.append(float(state.cap_angle))
             t = state.t - t_start
             if hold is None:
                 q, phase, r = plan.target(t)
@@ -250,23 +259,55 @@ class TurnRunner:
         r_hold = hold[2] if hold is not None else radius
         if (radius <= r_lo + 1e-6 and r_hold < r_lo) or (radius >= r_hi - 1e-6 and r_hold > r_hi):
             turn_radius = r_hold
-        turn = TurnPlan(
-            phase0=phase_g, radius_cm=turn_radius, cycle_s=self.settings.cycle_s / speed
-        )
-        cycle = CycleTable(plan, turn_radius)
-        t_turn = state.t
-        t_end = turn.end_time(cycles)
         samples: list[Sample] = []
-        while True:
-            state = self._state()
-            t = state.t - t_turn
-            phase = turn.phase_at(t)
-            q = cycle(phase)
-            samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
-            self._command(state, q, "turn", phase, turn_radius)
-            if t >= t_end:
-                break
+        regrasps = 0
+        if closed_loop:
+            # from the phase commanded at the grasp, where the hand is (the projected
+            # phase can lie ahead of it: starting there jumps the posture)
+            loop = ClosedLoopTurn(
+                plan, manifold, phase0=grasp_phase_cmd, radius_cm=turn_radius,
+                cycle_s=self.settings.cycle_s / speed, cycles=cycles,
+            )  # fmt: skip
+            grip_offset = self._tracker.offset.copy()
+            while True:
+                state = self._state()
+                touching = state.touching()
+                q, phase, r_cmd = loop.step(state.t, np.asarray(state.q), state.cap_angle, touching)
+                if loop.reset_tracking:  # the release: the grip's pressing offset goes
+                    loop.reset_tracking = False
+                    grip_offset = self._tracker.offset.copy()
+                    self._tracker.offset[:] = 0.0
+                if loop.restore_tracking:  # the next window: press as the last one did
+                    loop.restore_tracking = False
+                    self._tracker.offset[:] = grip_offset
+                samples.append(Sample(state.t, phase, state.cap_angle, touching))
+                caps.append(float(state.cap_angle))
+                self._command(state, q, "turn", phase, r_cmd)
+                if loop.done:
+                    break
+            regrasps = loop.regrasps
+            if loop.estimate_cm is not None:  # the contact window's projections
+                radius = loop.estimate_cm
+            turn_radius = loop.radius_cm
+        else:
+            turn = TurnPlan(
+                phase0=phase_g, radius_cm=turn_radius, cycle_s=self.settings.cycle_s / speed
+            )
+            cycle = CycleTable(plan, turn_radius)
+            t_turn = state.t
+            t_end = turn.end_time(cycles)
+            while True:
+                state = self._state()
+                t = state.t - t_turn
+                phase = turn.phase_at(t)
+                q = cycle(phase)
+                samples.append(Sample(state.t, phase, state.cap_angle, state.touching()))
+                caps.append(float(state.cap_angle))
+                self._command(state, q, "turn", phase, turn_radius)
+                if t >= t_end:
+                    break
         results = analyse_cycles(samples)
+        net, backward = net_and_backward(caps)
         first_full = next((i for i, s in enumerate(samples) if s.phase >= int(phase_g) + 1), 0)
         initial = float(np.degrees(samples[first_full].cap_angle - samples[0].cap_angle))
         rates = rate_stats(self.command_times)
@@ -295,4 +336,17 @@ class TurnRunner:
             sim_time_s=float(state.t - t_start),
             wall_time_s=time.monotonic() - wall0,
             telemetry=telemetry,
+            closed_loop=closed_loop,
+            net_rotation_deg=net,
+            max_backward_deg=backward,
+            regrasps=regrasps,
         )
+
+
+def net_and_backward(caps: list[float]) -> tuple[float, float]:
+    """(net rotation, largest backward motion) [deg] of a cap-angle series [rad]: the
+    last angle minus the first, and the largest drop below the running maximum."""
+    if not caps:
+        return 0.0, 0.0
+    a = np.degrees(np.asarray(caps))
+    return float(a[-1] - a[0]), float((np.maximum.accumulate(a) - a).max())

@@ -24,6 +24,11 @@ class TurnRequest(Request):
         default=1.0, description="manifold cycles per nominal cycle time (1 = demonstrated speed)"
     )
     telemetry: bool = Field(default=False, description="write a per-sample CSV telemetry file")
+    closed_loop: bool = Field(
+        default=False,
+        description="the closed-loop turn (contact-aware phase, re-estimation, slip, release; "
+        "docs/controller.md) instead of the open-loop one",
+    )
 
     @property
     def manifold_name(self) -> str:
@@ -76,4 +81,13 @@ class TurnReply(Message):
     states_skipped: int = Field(
         default=0, description="stale states skipped to act on the newest (the controller lagged)"
     )
+    closed_loop: bool = False
+    net_rotation_deg: FiniteFloat = Field(
+        default=0.0,
+        description="cap angle gained from the first fingertip contact to the end [deg]",
+    )
+    max_backward_deg: FiniteFloat = Field(
+        default=0.0, description="largest drop of the cap angle below its running maximum [deg]"
+    )
+    regrasps: int = Field(default=0, description="slips the closed loop regrasped after")
     success: bool

@@ -11,6 +11,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from shared import hand_model as hm
 from shared.errors import InputError
 from shared.tasks import Parameter, Task
@@ -43,6 +45,49 @@ CAP_FRICTION_SCALE_RANGE = (0.5, 2.0)  # x the cap's sliding friction coefficien
 RESISTANCE_SCALE_RANGE = (0.5, 3.0)  # x the hinge's friction torque and damping
 JOINT_NOISE_DEG_RANGE = (0.0, 5.0)  # std of the noise on the reported joint angles [deg]
 LATENCY_MS_RANGE = (0.0, 200.0)  # a target takes effect this long after it arrives [ms]
+
+#: the randomised trials of ``manifolds evaluate --task cap-turning --perturb LEVEL``:
+#: each scene parameter drawn uniformly from its (lo, hi) (the bottle offset's x and y
+#: independently); what is not named keeps its default
+PERTURBATION_LEVELS: dict[str, dict[str, tuple[float, float]]] = {
+    "none": {"cap_radius_cm": (1.4, 3.6)},
+    "default": {
+        "cap_radius_cm": (1.4, 3.6),
+        "bottle_x_mm": (-3.0, 3.0),
+        "bottle_y_mm": (-3.0, 3.0),
+        "cap_friction_scale": (0.7, 1.5),
+        "resistance_scale": (0.7, 2.0),
+        "joint_noise_deg": (0.0, 0.5),
+        "latency_ms": (0.0, 10.0),
+    },
+    "hard": {
+        "cap_radius_cm": (1.4, 3.6),
+        "bottle_x_mm": BOTTLE_OFFSET_MM_RANGE,
+        "bottle_y_mm": BOTTLE_OFFSET_MM_RANGE,
+        "cap_friction_scale": CAP_FRICTION_SCALE_RANGE,
+        "resistance_scale": RESISTANCE_SCALE_RANGE,
+        "joint_noise_deg": (0.0, 1.0),
+        "latency_ms": (0.0, 20.0),
+    },
+}
+
+
+def draw_perturbation(seed: int, level: str) -> dict[str, float | int]:
+    """The scene of trial ``seed`` at ``level`` (ResetRequest fields; ``seed`` included,
+    so the start jitter and the joint noise are the trial's too). Deterministic."""
+    try:
+        ranges = PERTURBATION_LEVELS[level]
+    except KeyError:
+        raise SceneError(
+            "perturb", f"must be one of {', '.join(PERTURBATION_LEVELS)}, got {level!r}"
+        ) from None
+    rng = np.random.default_rng([seed, 1015])
+    scene: dict[str, float | int] = {"seed": seed}
+    for name, (lo, hi) in ranges.items():
+        scene[name] = round(float(rng.uniform(lo, hi)), 4)
+    SceneParams(**scene)  # in range, or a SceneError naming the field
+    return scene
+
 
 CAMERAS: tuple[str, ...] = ("front", "side", "top", "closeup", "thumb")
 
@@ -128,7 +173,9 @@ def _check(name: str, value: Any, bounds: tuple[float, float], unit: str) -> Non
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SceneError(name, f"must be a number, got {value!r}")
     if not math.isfinite(value) or not lo <= value <= hi:
-        raise SceneError(name, f"must be within {lo}-{hi}{' ' + unit if unit else ''}, got {value!r}")
+        raise SceneError(
+            name, f"must be within {lo}-{hi}{' ' + unit if unit else ''}, got {value!r}"
+        )
 
 
 #: the task as the services see it (shared.tasks.get("cap-turning"))
@@ -169,6 +216,8 @@ __all__ = [
     "RESISTANCE_SCALE_RANGE",
     "JOINT_NOISE_DEG_RANGE",
     "LATENCY_MS_RANGE",
+    "PERTURBATION_LEVELS",
     "SceneError",
     "SceneParams",
+    "draw_perturbation",
 ]

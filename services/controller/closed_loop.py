@@ -1,0 +1,236 @@
+"""The closed-loop turn: contact-aware phase advance, re-estimation, slip and release.
+
+The open-loop turn (``runner.TurnRunner`` with ``closed_loop=False``) advances the
+manifold's time at a fixed rate and radius once the grasp is made. This one decides,
+state by state, from what physics reports (contacts, joint angles, the cap angle):
+
+* **where contact is expected**: forward kinematics of the manifold's postures at the
+  turn radius gives the mean fingertip distance from the cap axis over a cycle; the
+  demonstrated contact window is where it stays within ``window_cm`` of its minimum
+  (the squeeze). The manifold itself says when contact should be there.
+* **contact-aware phase advance**: inside that window time only moves on while thumb and
+  a finger hold the cap; without the grip it waits and closes further (a smaller
+  radius command), up to ``max_close_cm``, and after ``max_wait_s`` moves on anyway.
+* **online re-estimation**: while the grip holds inside the window the measured
+  postures are projected onto the manifold at the commanded phase (the radius at a
+  known phase, :func:`~.grasp_phases.radius_at_phase`); their median over the first
+  contact window replaces the grasp's estimate of the radius.
+* **slip**: the cap not following the twist (less than ``slip_deg`` gained after
+  ``slip_check`` of the window with a grip) is a slip; the regrasp waits, presses
+  ``regrasp_cm`` further and goes on (counted).
+* **release**: after the window the hand opens by ``lift_cm`` of radius before it moves
+  back, so the fingers leave the cap instead of dragging it back; it closes again just
+  before the next window. If the cap still follows backwards the lift grows.
+
+Everything here is a pure function of the manifold and the states fed in (no transport).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.controller.grasp_phases import fingertip_axis_distance, radius_at_phase
+from services.controller.policy import GraspPlan, opposing, smoothstep
+from shared.scene import open_posture
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
+    lift_cm: float = 1.0  # radius opened by after the contact window [cm]
+    open_blend: float = 0.0  # and this far towards the open hand (0..1)
+    lift_max_cm: float = 2.5
+    lift_lead: float = 0.02  # the lift starts this much of a cycle before the window ends
+    lift_ramp: float = 0.05  # and takes this long (cycles) to open or close
+    close_lead: float = 0.10  # closing back starts this long before the next window
+    grace: float = 0.04  # phase into the window before a missing grip counts
+    close_rate_cm_s: float = 1.0  # re-closing speed while waiting for the grip
+    max_close_cm: float = 0.6
+    max_wait_s: float = 0.6
+    slip_check: float = 0.5  # share of the window after which the gain is checked
+    slip_deg: float = 1.0
+    regrasp_cm: float = 0.15
+    regrasp_hold_s: float = 0.15
+    max_regrasps: int = 6
+    reestimate_every: int = 5  # project every n-th state in the window
+    back_deg: float = 1.0  # backward motion after the window that widens the lift
+    release_s: float = 0.15  # the hand opens this long, time standing still, before moving back
+    early_release: float = 0.75  # a grip lost this far into the window ends it
+    reset_offset: bool = True  # drop the tracker's pressing offset at the release
+    restore_offset: bool = True  # and give it back when the next window begins
+
+
+def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
+    """(grid phases, expected-contact mask) of one cycle at ``radius_cm``."""
+    phases = np.arange(steps) / steps
+    d = fingertip_axis_distance(plan.postures(phases, radius_cm)) * 100.0
+    return phases, d <= d.min() + window_cm
+
+
+def _window_bounds(mask: np.ndarray) -> tuple[float, float]:
+    """(start, end) phase of the longest circular run of True in ``mask``."""
+    n = len(mask)
+    if mask.all():
+        return 0.0, 1.0
+    shift = int(np.argmin(mask))  # start the scan on a False so no run wraps
+    rolled = np.roll(mask, -shift)
+    best, start, best_len = (0, 0), None, 0
+    for i, v in enumerate(np.append(rolled, False)):
+        if v and start is None:
+            start = i
+        elif not v and start is not None:
+            if i - start > best_len:
+                best, best_len = (start, i), i - start
+            start = None
+    return ((best[0] + shift) % n) / n, ((best[1] + shift) % n) / n
+
+
+def _since(p: float, start: float) -> float:
+    """Phase elapsed from ``start`` to ``p`` going forward (0..1)."""
+    return (p - start) % 1.0
+
+
+@dataclass
+class ClosedLoopTurn:
+    """Feed it every state of the turn (``step``); it says what to command."""
+
+    plan: GraspPlan
+    manifold: object
+    phase0: float
+    radius_cm: float
+    cycle_s: float
+    cycles: int
+    config: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.phase = self.phase0
+        self.end_phase = math.floor(self.phase0) + 1 + self.cycles
+        self._set_radius(self.radius_cm)
+        self.close_cm = 0.0  # extra closing while the grip is missing / after a slip
+        self.lift_cm = c.lift_cm
+        self.q_open = open_posture()
+        self.regrasps = 0
+        self.waited_s = 0.0
+        self.hold_until: float | None = None
+        self._t: float | None = None
+        self._estimates: list[float] = []
+        self._estimated = False
+        self._n = 0
+        self._cycle_key: int | None = None
+        self._cap_at_window: float | None = None
+        self._cap_max = -math.inf
+        self._slip_checked = False
+        self.radius_samples = 0
+        self.estimate_cm: float | None = None  # the re-estimated radius, once made
+        self._released_key: int | None = None  # the window whose release has begun
+        self.release_t: float | None = None
+        self.reset_tracking = False  # True once per release: drop the grip's target offset
+        self.restore_tracking = False  # True once per window after one: give it back
+
+    def _set_radius(self, radius: float) -> None:
+        self.radius_cm = radius
+        _, mask = contact_window(self.plan, radius, self.config.window_cm)
+        self.w_start, self.w_end = _window_bounds(mask)
+        self.w_len = _since(self.w_end, self.w_start) or 1.0
+
+    @property
+    def done(self) -> bool:
+        return self.phase >= self.end_phase
+
+    def _lift(self, t: float, p: float) -> float:
+        """How far the hand is opened, 0..1 (0 inside the window): it opens in time after
+        the release begins and closes again, in phase, before the next window."""
+        if self.release_t is None:
+            return 0.0
+        c = self.config
+        opening = smoothstep((t - self.release_t) / c.release_s)
+        closing = smoothstep(_since(self.w_start, p) / c.close_lead)
+        return min(opening, closing)
+
+    def step(self, t: float, q: np.ndarray, cap_angle: float, touching: dict[str, bool]):
+        """(posture to command, unwrapped phase, commanded radius) for this state."""
+        c = self.config
+        dt = 0.0 if self._t is None else max(0.0, t - self._t)
+        self._t = t
+        p = self.phase % 1.0
+        key = math.floor(self.phase - self.w_start)  # one key per contact window
+        into = _since(p, self.w_start)
+        grip = opposing(touching)
+        if (
+            self._released_key != key
+            and into < self.w_len
+            and (
+                into >= self.w_len - c.lift_lead
+                or (not grip and into > c.early_release * self.w_len)
+            )
+        ):
+            self._released_key = key  # the window is over (or the grip went late in it)
+            self.release_t = t
+            self.reset_tracking = c.reset_offset
+        released = self._released_key == key
+        in_window = into < self.w_len and not released
+        if self.release_t is not None and in_window:
+            self.release_t = None  # the next window: closed again
+            self.restore_tracking = c.reset_offset and c.restore_offset
+        if key != self._cycle_key:  # a new cycle's window: reset the per-window checks
+            self._cycle_key = key
+            self._cap_at_window = None
+            self._slip_checked = False
+        advance = True
+        if self.hold_until is not None:
+            if t < self.hold_until:
+                advance = False
+            else:
+                self.hold_until = None
+        if released and self.release_t is not None and t < self.release_t + c.release_s:
+            advance = False  # open first, move back after
+        if in_window:
+            if grip:
+                self.waited_s = 0.0
+                if self._cap_at_window is None:
+                    self._cap_at_window = cap_angle
+                self._n += 1
+                if not self._estimated and self._n % c.reestimate_every == 0:
+                    self._estimates.append(radius_at_phase(self.manifold, q, p))
+                # slip: the cap does not follow the twist
+                if not self._slip_checked and into >= c.slip_check * self.w_len:
+                    self._slip_checked = True
+                    gained = math.degrees(cap_angle - self._cap_at_window)
+                    if gained < c.slip_deg and self.regrasps < c.max_regrasps:
+                        self.regrasps += 1
+                        self.close_cm = min(c.max_close_cm, self.close_cm + c.regrasp_cm)
+                        self.hold_until = t + c.regrasp_hold_s
+                        advance = False
+            elif into > c.grace and self.waited_s < c.max_wait_s:
+                # contact should be there and is not: wait, and close further
+                advance = False
+                self.waited_s += dt
+                self.close_cm = min(c.max_close_cm, self.close_cm + c.close_rate_cm_s * dt)
+        else:
+            if self._estimates and not self._estimated:
+                # the first window with a grip is over: its median is the new estimate
+                self._estimated = True
+                self.radius_samples = len(self._estimates)
+                r_new = float(np.median(self._estimates))
+                self.estimate_cm = r_new
+                lo, hi = self.manifold.radius_range
+                if lo + 1e-6 < r_new < hi - 1e-6:  # at the border it only says "or beyond"
+                    self._set_radius(r_new)
+            # the cap following the hand back: open further
+            if self._cap_max - cap_angle > math.radians(c.back_deg) and any(touching.values()):
+                self.lift_cm = min(c.lift_max_cm, self.lift_cm + 5.0 * dt)
+        # the highest cap angle since the window ended (inside it: the present one)
+        self._cap_max = cap_angle if in_window else max(self._cap_max, cap_angle)
+        if advance:
+            self.phase += dt / self.cycle_s
+        lift = self._lift(t, self.phase % 1.0)  # 0..1 of the release
+        r_cmd = self.radius_cm - self.close_cm + lift * self.lift_cm
+        q_cmd = self.plan.posture(self.phase, r_cmd)
+        if c.open_blend > 0 and lift > 0:
+            w = c.open_blend * lift
+            q_cmd = (1 - w) * q_cmd + w * self.q_open
+        return q_cmd, self.phase, r_cmd
