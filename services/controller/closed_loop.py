@@ -39,8 +39,15 @@ from shared.scene import open_posture
 
 @dataclass(frozen=True)
 class ClosedLoopConfig:
+    """The closed loop's knobs. Defaults: what measured best on the tuning seeds
+    (``--seed 0``, 10 trials, ``--perturb default``, docs/controller.md): the
+    contact window and the re-estimation on; waiting, slip regrasp, the early release,
+    the opening lift and the release pause are implemented but off, because each of
+    them, alone or together, turned fewer trials than without (they twisted the cap
+    back at mid radii)."""
+
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
-    lift_cm: float = 1.0  # radius opened by after the contact window [cm]
+    lift_cm: float = 0.0  # radius opened by after the contact window [cm]
     open_blend: float = 0.0  # and this far towards the open hand (0..1)
     lift_max_cm: float = 2.5
     lift_lead: float = 0.02  # the lift starts this much of a cycle before the window ends
@@ -49,18 +56,22 @@ class ClosedLoopConfig:
     grace: float = 0.04  # phase into the window before a missing grip counts
     close_rate_cm_s: float = 1.0  # re-closing speed while waiting for the grip
     max_close_cm: float = 0.6
-    max_wait_s: float = 0.6
+    max_wait_s: float = 0.0
     slip_check: float = 0.5  # share of the window after which the gain is checked
-    slip_deg: float = 1.0
+    slip_deg: float = -math.inf
     regrasp_cm: float = 0.15
     regrasp_hold_s: float = 0.15
     max_regrasps: int = 6
     reestimate_every: int = 5  # project every n-th state in the window
     back_deg: float = 1.0  # backward motion after the window that widens the lift
-    release_s: float = 0.15  # the hand opens this long, time standing still, before moving back
-    early_release: float = 0.75  # a grip lost this far into the window ends it
-    reset_offset: bool = True  # drop the tracker's pressing offset at the release
+    release_s: float = 0.0  # the hand opens this long, time standing still, before moving back
+    early_release: float = math.inf  # a grip lost this far into the window ends it
+    reset_offset: bool = False  # drop the tracker's pressing offset at the release
     restore_offset: bool = True  # and give it back when the next window begins
+    start_at_grasp_command: bool = False  # start at the phase commanded at the grasp
+    reestimate: bool = True
+    back_hold_deg: float = math.inf  # the cap this far below its best in the window: hold and close
+    back_wait_s: float = 0.5
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
@@ -104,9 +115,12 @@ class ClosedLoopTurn:
     cycle_s: float
     cycles: int
     config: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    phase_commanded: float | None = None  # the phase commanded when the grasp was made
 
     def __post_init__(self) -> None:
         c = self.config
+        if c.start_at_grasp_command and self.phase_commanded is not None:
+            self.phase0 = self.phase_commanded
         self.phase = self.phase0
         self.end_phase = math.floor(self.phase0) + 1 + self.cycles
         self._set_radius(self.radius_cm)
@@ -123,6 +137,8 @@ class ClosedLoopTurn:
         self._cycle_key: int | None = None
         self._cap_at_window: float | None = None
         self._cap_max = -math.inf
+        self._win_best = -math.inf
+        self.back_waited_s = 0.0
         self._slip_checked = False
         self.radius_samples = 0
         self.estimate_cm: float | None = None  # the re-estimated radius, once made
@@ -147,7 +163,7 @@ class ClosedLoopTurn:
         if self.release_t is None:
             return 0.0
         c = self.config
-        opening = smoothstep((t - self.release_t) / c.release_s)
+        opening = smoothstep((t - self.release_t) / c.release_s) if c.release_s > 0 else 1.0
         closing = smoothstep(_since(self.w_start, p) / c.close_lead)
         return min(opening, closing)
 
@@ -180,6 +196,8 @@ class ClosedLoopTurn:
             self._cycle_key = key
             self._cap_at_window = None
             self._slip_checked = False
+            self._win_best = cap_angle
+            self.back_waited_s = 0.0
         advance = True
         if self.hold_until is not None:
             if t < self.hold_until:
@@ -189,12 +207,20 @@ class ClosedLoopTurn:
         if released and self.release_t is not None and t < self.release_t + c.release_s:
             advance = False  # open first, move back after
         if in_window:
+            self._win_best = max(self._win_best, cap_angle)
+            if (
+                self._win_best - cap_angle > math.radians(c.back_hold_deg)
+                and self.back_waited_s < c.back_wait_s
+            ):  # the twist drives the cap back: stop and press until it holds
+                advance = False
+                self.back_waited_s += dt
+                self.close_cm = min(c.max_close_cm, self.close_cm + c.close_rate_cm_s * dt)
             if grip:
                 self.waited_s = 0.0
                 if self._cap_at_window is None:
                     self._cap_at_window = cap_angle
                 self._n += 1
-                if not self._estimated and self._n % c.reestimate_every == 0:
+                if c.reestimate and not self._estimated and self._n % c.reestimate_every == 0:
                     self._estimates.append(radius_at_phase(self.manifold, q, p))
                 # slip: the cap does not follow the twist
                 if not self._slip_checked and into >= c.slip_check * self.w_len:

@@ -265,7 +265,7 @@ class TurnRunner:
             # from the phase commanded at the grasp, where the hand is (the projected
             # phase can lie ahead of it: starting there jumps the posture)
             loop = ClosedLoopTurn(
-                plan, manifold, phase0=grasp_phase_cmd, radius_cm=turn_radius,
+                plan, manifold, phase0=phase_g, phase_commanded=grasp_phase_cmd, radius_cm=turn_radius,
                 cycle_s=self.settings.cycle_s / speed, cycles=cycles,
             )  # fmt: skip
             grip_offset = self._tracker.offset.copy()
