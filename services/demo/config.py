@@ -33,6 +33,9 @@ class DemoConfig:
     tasks: tuple[str, ...] = (CAP_TASK, DOOR_TASK)
     door_trials: int = 50  # seeded episodes per method
     door_seed: int = 1000
+    cap_trials: int = 10  # randomised cap-turning trials per method (manifolds evaluate)
+    cap_seed: int = 1000
+    cap_perturb: str = "default"
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -46,6 +49,7 @@ class DemoConfig:
                 playback_cycles=1,
                 tasks=(CAP_TASK,),
                 door_trials=10,
+                cap_trials=2,
             )
             base.update({k: v for k, v in kw.items() if v is not None})
             return cls(quick=True, **base)

@@ -44,8 +44,8 @@ from shared.tasks.door_opening import TASK as DOOR_TASK
 log = logging.getLogger("mm.demo")
 
 STAGES = [
-    "services", "record", "train", "baseline", "playback", "turn", "figures", "door", "shutdown",
-    "report",
+    "services", "record", "train", "baseline", "playback", "turn", "trials", "figures", "door",
+    "shutdown", "report",
 ]  # fmt: skip
 TASK = DEFAULT_TASK  # the demo's task
 PLAYBACK_STEPS = 200  # postures per cycle asked of each model (resampled to 250 Hz)
@@ -163,6 +163,8 @@ class Pipeline:
                 self.stage_playback(s)
             with p.stage("turn") as s:
                 self.stage_turn(s)
+            with p.stage("trials") as s:
+                self.stage_trials(s)
             with p.stage("figures") as s:
                 self.stage_figures(s)
             if DOOR_TASK in self.cfg.tasks:
@@ -638,6 +640,27 @@ class Pipeline:
         fig5.video(Path(t["telemetry"]), fig_dir / name, cap_radius_cm=r, cache_dir=cache_dir)
         self.results["video_of"] = {"method": m, "radius_cm": r}
         return name
+
+    # --- randomised cap-turning trials ------------------------------------------------------
+    def stage_trials(self, s: Stage) -> None:
+        """Seeded randomised trials of every cap-turning method (``manifolds evaluate --task
+        cap-turning``, in process on the stored manifolds: the bus runner is the same
+        procedure, checked by its test), with the success plots."""
+        cfg = self.cfg
+        fig_dir = self.out / "figures"
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        plot = fig_dir / "cap-trials.png"
+        s.update(0, 1, f"{cfg.cap_trials} trials per method, --perturb {cfg.cap_perturb}")
+        report = json.loads(self.system.run_cli(
+            "evaluate", "--task", TASK, "--runner", "inprocess", "--trials", str(cfg.cap_trials),
+            "--seed", str(cfg.cap_seed), "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
+            "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
+            "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
+        ))  # fmt: skip
+        report["plot"] = plot.name
+        self.results["cap_trials"] = report
+        c = report["methods"].get("structured-closed", {})
+        s.note = f"structured-closed {c.get('successes')}/{c.get('trials')}"
 
     # --- door opening ---------------------------------------------------------------------
     def stage_door(self, s: Stage) -> None:

@@ -413,6 +413,8 @@ def blocks(results: dict) -> list[Block]:
         )
     )
     out.append(("table", *success_table(results)))
+    if results.get("cap_trials"):
+        out += cap_trial_blocks(results["cap_trials"])
     if results.get("door"):
         out += door_blocks(results["door"])
     out.append(("h2", "Comparison with Steffen, Haschke, Ritter (IROS 2008)"))
@@ -431,6 +433,37 @@ def blocks(results: dict) -> list[Block]:
         ),
         "raw results: results.json; service logs: data/logs/; telemetry: data/telemetry/",
     ]))  # fmt: skip
+    return out
+
+
+def cap_trial_blocks(ev: dict) -> list[Block]:
+    """Randomised cap-turning trials: every method on the same seeded, perturbed scenes."""
+    out: list[Block] = [("h2", "Randomised trials: success rates with intervals")]
+    out.append((
+        "p",
+        f"Every method ran the same {ev['trials']} seeded scenes (seeds {ev['seed']}.."
+        f"{ev['seed'] + ev['trials'] - 1}, --perturb {ev['perturb']}: "
+        + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in ev["perturbation"].items())
+        + f"), {ev['cycles']} cycles; success: {ev['success_rule']} "
+        f"(manifolds evaluate --task cap-turning, {ev['runner']} runner).",
+    ))  # fmt: skip
+    head = ["method", "succeeded", "rate", "95 % Wilson", "net deg/cycle (median)",
+            "max backward [deg] (median / max)", "radius within 0.2 cm", "regrasps"]  # fmt: skip
+    rows = []
+    for name, r in ev["methods"].items():
+        lo, hi = r["wilson95"]
+        w, n = r["radius_within_tolerance"]
+        b = r["max_backward_deg"] or {}
+        rows.append([
+            name, f"{r['successes']}/{r['trials']}", _f(r["success_rate"]), f"{lo:.2f}-{hi:.2f}",
+            _f((r["net_deg_per_cycle"] or {}).get("median"), "{:.1f}"),
+            f"{_f(b.get('median'), '{:.1f}')} / {_f(b.get('max'), '{:.1f}')}",
+            f"{w}/{n}" if n else "—", _f(r["regrasps_mean"]),
+        ])  # fmt: skip
+    out.append(("table", head, rows))
+    if ev.get("plot"):
+        out.append(("img", f"figures/{ev['plot']}",
+                    "Success rate over cap radius, bottle offset and cap friction, per method."))  # fmt: skip
     return out
 
 

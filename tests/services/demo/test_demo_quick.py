@@ -21,8 +21,8 @@ from PIL import Image
 from shared.tasks.cap_turning import TURNED_DEG
 from tests.utils import Proc
 
-STAGES = ["services", "record", "train", "baseline", "playback", "turn", "figures", "shutdown",
-          "report"]  # fmt: skip
+STAGES = ["services", "record", "train", "baseline", "playback", "turn", "trials", "figures",
+          "shutdown", "report"]  # fmt: skip
 
 
 def _demo(out: Path) -> Proc:
@@ -141,6 +141,11 @@ def test_numbers_are_finite_and_sane(results):
     for runs in results["playback"]["models"].values():
         assert len(runs) == len(cfg["turn_radii"])
         assert all(_finite(d) for x in runs for d in x["degrees_per_cycle"])
+    trials = results["cap_trials"]  # the randomised trials: every method, counted honestly
+    for r in trials["methods"].values():
+        assert r["trials"] == cfg["cap_trials"] and 0 <= r["successes"] <= r["trials"]
+        assert r["wilson95"][0] <= r["success_rate"] <= r["wilson95"][1]
+    assert trials["plot"] == "cap-trials.png" and trials["runner"] == "inprocess"
     assert {t["stage"] for t in results["timings"]} == set(STAGES)
     assert all(_finite(t["seconds"]) and t["seconds"] >= 0 for t in results["timings"])
     assert _finite(results["wall_time_s"])
