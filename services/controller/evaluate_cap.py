@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         try:
             with open_session(load(BusSettings)) as session:
-                backend = cap.Bus(session, args.hand or DEFAULT_HAND, name)
+                backend = cap.Bus(session, (args.hands or [DEFAULT_HAND])[0], name)
                 info = backend.physics.info()
                 if info.task.get("name") != task.TASK or info.clock.clock != "lockstep":
                     print(f"error: physics {backend.hand} runs {info.task.get('name')} with the "
