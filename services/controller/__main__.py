@@ -48,6 +48,7 @@ from shared.settings import BusSettings, StoreClientSettings, load, load_or_fail
 from shared.store_client import StoreClient
 
 log = logging.getLogger("mm.controller")
+LEASE_HOLDER = "controller"  # how the physics lease names a turn to others
 
 
 class ZenohHandLink:
@@ -67,6 +68,7 @@ class ZenohHandLink:
         self._lock = threading.Lock()
         self._physics_up = threading.Event()
         self._pub = hot_publisher(session, keys.hand_target(settings.hand))
+        self.physics = PhysicsClient(session, settings.hand, timeout_s=settings.physics_timeout_s)
         self._sub = session.declare_subscriber(
             keys.hand_state(settings.hand), lambda sample: self._states.put(sample.payload)
         )
@@ -108,7 +110,8 @@ class ZenohHandLink:
             return None
 
     def send(self, q: np.ndarray) -> None:
-        self._pub.put(encode_joints(q))
+        # the lease token rides along: physics drops targets of clients without the lease
+        self._pub.put(encode_joints(q), attachment=self.physics.attachment)
 
     def physics_alive(self) -> bool:
         with self._lock:
@@ -165,7 +168,6 @@ class Controller:
         self.settings = settings
         self.drops = DropCounter(log)
         self.link = ZenohHandLink(session, settings, self.drops)
-        self.physics = PhysicsClient(session, settings.hand, timeout_s=settings.state_timeout_s)
         store = load(StoreClientSettings)
         self.cache = ManifoldCache(lambda: StoreClient(store))
         self._busy = threading.Lock()
@@ -222,19 +224,30 @@ class Controller:
         self.link.start_turn()
         link: ZenohHandLink | LockstepHandLink = self.link
         try:
-            info = self.physics.info()
+            info = self.link.physics.info()
         except BusError as exc:
             raise ControllerError(f"physics for hand {self.settings.hand}: {exc}") from None
         if info.clock.clock == "lockstep":  # nothing moves unless asked: drive it by steps
-            link = LockstepHandLink(self.physics, info.control_steps)
+            link = LockstepHandLink(self.link.physics, info.control_steps)
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
         runner = TurnRunner(link, self.settings, stop=self.stopping)
+        try:  # the hand is ours for the turn: a recording cannot drive it underneath
+            self.link.physics.acquire(LEASE_HOLDER, self.settings.lease_ttl_s)
+        except BusError as exc:
+            raise ControllerError(str(exc)) from None
+        try:
+            return self._run(runner, link, info.clock.clock, entry, request, telemetry)
+        finally:
+            self.link.physics.release()
+
+    def _run(self, runner: TurnRunner, link, clock: str, entry, request: TurnRequest,
+             telemetry: Path | None):  # fmt: skip
         log.info("turn: %s v%d, %d cycles, speed %.2f, %s loop, %s physics", entry.name,
                  entry.version, request.cycles, request.speed,
-                 "closed" if request.closed_loop else "open", info.clock.clock)  # fmt: skip
+                 "closed" if request.closed_loop else "open", clock)  # fmt: skip
         result = runner.run(
             entry.manifold,
             name=entry.name,
