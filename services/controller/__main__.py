@@ -20,7 +20,7 @@ import numpy as np
 import zenoh
 
 from services.controller.manifolds import ManifoldCache, ManifoldUnavailable
-from services.controller.runner import ControllerError, TurnRunner
+from services.controller.runner import ControllerError, PhysicsGone, TurnRunner
 from services.controller.settings import ControllerSettings
 from shared import keys
 from shared.bus import (
@@ -121,6 +121,31 @@ class ZenohHandLink:
         return self._physics_up.wait(timeout_s)
 
 
+class LockstepHandLink:
+    """HandLink on a lockstep physics service: each state is one ``step`` request carrying
+    the newest command (what the in-process link does, over the bus). Deterministic, and
+    as fast as physics and transport go: no real-time clock to wait for."""
+
+    def __init__(self, physics: PhysicsClient, control_steps: int) -> None:
+        self.physics = physics
+        self.control_steps = control_steps
+        self.skipped = 0
+        self._pending: list[list[float]] = []
+
+    def next_state(self, timeout_s: float) -> HandState | None:
+        targets, self._pending = self._pending, []
+        try:
+            return self.physics.step(targets, self.control_steps)[-1]
+        except BusError as exc:
+            raise PhysicsGone(f"physics step failed: {exc}") from None
+
+    def send(self, q: np.ndarray) -> None:
+        self._pending = [[float(v) for v in q]]
+
+    def physics_alive(self) -> bool:
+        return True  # a step request that fails raises instead
+
+
 def turn_reply(result) -> TurnReply:
     d = result.to_dict()
     d["cycles"] = [
@@ -197,23 +222,32 @@ class Controller:
             raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
         entry = self.cache.get(request.manifold_name)
         self.link.start_turn()
+        link: ZenohHandLink | LockstepHandLink = self.link
+        try:
+            info = self.link.physics.info()
+        except BusError as exc:
+            raise ControllerError(f"physics for hand {self.settings.hand}: {exc}") from None
+        if info.clock.clock == "lockstep":  # nothing moves unless asked: drive it by steps
+            link = LockstepHandLink(self.link.physics, info.control_steps)
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
-        runner = TurnRunner(self.link, self.settings, stop=self.stopping)
+        runner = TurnRunner(link, self.settings, stop=self.stopping)
         try:  # the hand is ours for the turn: a recording cannot drive it underneath
             self.link.physics.acquire(LEASE_HOLDER, self.settings.lease_ttl_s)
         except BusError as exc:
             raise ControllerError(str(exc)) from None
         try:
-            return self._run(runner, entry, request, telemetry)
+            return self._run(runner, link, info.clock.clock, entry, request, telemetry)
         finally:
             self.link.physics.release()
 
-    def _run(self, runner: TurnRunner, entry, request: TurnRequest, telemetry: Path | None):
-        log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
-                 request.cycles, request.speed)  # fmt: skip
+    def _run(self, runner: TurnRunner, link, clock: str, entry, request: TurnRequest,
+             telemetry: Path | None):  # fmt: skip
+        log.info("turn: %s v%d, %d cycles, speed %.2f, %s loop, %s physics", entry.name,
+                 entry.version, request.cycles, request.speed,
+                 "closed" if request.closed_loop else "open", clock)  # fmt: skip
         result = runner.run(
             entry.manifold,
             name=entry.name,
@@ -225,8 +259,9 @@ class Controller:
             cycles=request.cycles,
             speed=request.speed,
             telemetry_path=telemetry,
+            closed_loop=request.closed_loop,
         )
-        result.states_skipped = self.link.skipped
+        result.states_skipped = link.skipped
         if result.states_skipped:
             log.info("skipped %d stale states (the controller fell behind physics)",
                      result.states_skipped)  # fmt: skip
