@@ -29,12 +29,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 from services.controller.grasp_phases import fingertip_axis_distance, radius_at_phase
 from services.controller.policy import GraspPlan, opposing, smoothstep
-from shared.scene import open_posture
+from shared.capturn import FINGERS as IK_TIPS
+from shared.capturn import FingertipIK
+from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,14 @@ class ClosedLoopConfig:
     reestimate: bool = True
     back_hold_deg: float = math.inf  # the cap this far below its best in the window: hold and close
     back_wait_s: float = 0.5
+    # the Cartesian release: at the window's end the phase stands still while every
+    # fingertip moves straight out from the cap axis (and up), by IK; then the hand
+    # blends back onto the manifold's return
+    release_ik: bool = False
+    release_out_mm: float = 8.0
+    release_up_mm: float = 4.0
+    release_ik_s: float = 0.12  # time the lift-off takes
+    release_blend: float = 0.15  # phase over which the lifted posture blends into the manifold's
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
@@ -146,6 +157,8 @@ class ClosedLoopTurn:
         self.release_t: float | None = None
         self.reset_tracking = False  # True once per release: drop the grip's target offset
         self.restore_tracking = False  # True once per window after one: give it back
+        self._lift_off: tuple | None = None  # (t, phase, q from, q lifted) of a Cartesian release
+        self._last_cmd = self.plan.posture(self.phase, self.radius_cm)
 
     def _set_radius(self, radius: float) -> None:
         self.radius_cm = radius
@@ -187,6 +200,14 @@ class ClosedLoopTurn:
             self._released_key = key  # the window is over (or the grip went late in it)
             self.release_t = t
             self.reset_tracking = c.reset_offset
+            if c.release_ik:
+                # from where the hand is (not where it was commanded): the command ran
+                # ahead of the fingers and the tracker's offset pressed on in the twist;
+                # letting either go while touching pulls the cap back. Both go, and the
+                # tips leave along the radius only.
+                q_now = np.asarray(q, dtype=float)
+                self._lift_off = (t, self.phase, q_now, self._lifted(q_now, touching))
+                self.reset_tracking = True
         released = self._released_key == key
         in_window = into < self.w_len and not released
         if self.release_t is not None and in_window:
@@ -206,6 +227,8 @@ class ClosedLoopTurn:
                 self.hold_until = None
         if released and self.release_t is not None and t < self.release_t + c.release_s:
             advance = False  # open first, move back after
+        if self._lift_off is not None and t < self._lift_off[0] + c.release_ik_s:
+            advance = False  # lift off first, move back after
         if in_window:
             self._win_best = max(self._win_best, cap_angle)
             if (
@@ -259,4 +282,50 @@ class ClosedLoopTurn:
         if c.open_blend > 0 and lift > 0:
             w = c.open_blend * lift
             q_cmd = (1 - w) * q_cmd + w * self.q_open
+        if self._lift_off is not None:
+            t0, ph0, q_from, q_lift = self._lift_off
+            if t < t0 + c.release_ik_s:  # lifting off, time standing still
+                s = smoothstep((t - t0) / c.release_ik_s)
+                q_cmd = (1 - s) * q_from + s * q_lift
+            elif self.phase - ph0 < c.release_blend:  # onto the manifold's return
+                s = smoothstep((self.phase - ph0) / c.release_blend)
+                q_cmd = (1 - s) * q_lift + s * q_cmd
+            else:
+                self._lift_off = None
+        self._last_cmd = q_cmd
         return q_cmd, self.phase, r_cmd
+
+    def _lifted(self, q: np.ndarray, touching: dict[str, bool]) -> np.ndarray:
+        """The posture with every fingertip moved radially off the cap by ``release_out_mm``
+        and up by ``release_up_mm``. The cap's centre is known only nominally (the bottle
+        may be off): the touching tips, which lie on the rim, correct it."""
+        c = self.config
+        ik = _release_ik()
+        tips = {k: v for k, v in ik.tip_positions(np.asarray(q, dtype=float)).items() if k in IK_TIPS}
+        centre = CAP_CENTRE.copy()
+        on = [k for k, v in touching.items() if v and k in tips]
+        if on:
+            r = self.radius_cm / 100.0
+            shifts = []
+            for k in on:
+                d = tips[k][:2] - centre[:2]
+                n = float(np.linalg.norm(d))
+                if n > 1e-6:
+                    shifts.append(tips[k][:2] - r * d / n - centre[:2])
+            if shifts:  # at most the bottle offset the perturbations allow
+                centre[:2] += np.clip(np.mean(shifts, axis=0), -0.006, 0.006)
+        goals = {}
+        for k, p in tips.items():
+            d = p[:2] - centre[:2]
+            n = float(np.linalg.norm(d)) or 1.0
+            g = p.copy()
+            g[:2] += c.release_out_mm / 1000.0 * d / n
+            g[2] += c.release_up_mm / 1000.0
+            goals[k] = g
+        return ik.solve(goals, np.asarray(q, dtype=float), iterations=30)
+
+
+@lru_cache(maxsize=1)
+def _release_ik() -> FingertipIK:
+    # the hand's kinematics do not depend on the cap: one nominal scene serves all
+    return FingertipIK(build_scene(SceneParams()))
