@@ -43,11 +43,12 @@ from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     """The closed loop's knobs. Defaults: what measured best on the tuning seeds
-    (``--seed 0``, 10 trials, ``--perturb default``, docs/controller.md): the
-    contact window and the re-estimation on; waiting, slip regrasp, the early release,
-    the opening lift and the release pause are implemented but off, because each of
-    them, alone or together, turned fewer trials than without (they twisted the cap
-    back at mid radii)."""
+    (``--seed 0``, 40 trials, ``--perturb default``, in process, docs/controller.md):
+    the contact window, the Cartesian release (``release_ik``), holding the phase while
+    the cap falls back in the window (``back_hold_deg``), and the grasp's own radius
+    (re-estimation off: the grasp's projection was the more accurate). Waiting, slip
+    regrasp, the early release, the radius-coordinate lift and the release pause are
+    implemented but off: each turned fewer trials (they twisted the cap back)."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
@@ -72,17 +73,19 @@ class ClosedLoopConfig:
     reset_offset: bool = False  # drop the tracker's pressing offset at the release
     restore_offset: bool = True  # and give it back when the next window begins
     start_at_grasp_command: bool = False  # start at the phase commanded at the grasp
-    reestimate: bool = True
-    back_hold_deg: float = math.inf  # the cap this far below its best in the window: hold and close
+    reestimate: bool = False  # the grasp's projection measured better (docs/controller.md)
+    back_hold_deg: float = 2.0  # the cap this far below its best in the window: hold and close
     back_wait_s: float = 0.5
     # the Cartesian release: at the window's end the phase stands still while every
     # fingertip moves straight out from the cap axis (and up), by IK; then the hand
     # blends back onto the manifold's return
-    release_ik: bool = False
+    release_ik: bool = True
     release_out_mm: float = 8.0
     release_up_mm: float = 4.0
     release_ik_s: float = 0.12  # time the lift-off takes
     release_blend: float = 0.15  # phase over which the lifted posture blends into the manifold's
+    release_drop_offset: bool = True  # the tracker's pressing offset goes at the lift-off
+    release_restore_offset: bool = False  # and comes back when the next window begins
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
@@ -207,12 +210,14 @@ class ClosedLoopTurn:
                 # tips leave along the radius only.
                 q_now = np.asarray(q, dtype=float)
                 self._lift_off = (t, self.phase, q_now, self._lifted(q_now, touching))
-                self.reset_tracking = True
+                self.reset_tracking = c.release_drop_offset
         released = self._released_key == key
         in_window = into < self.w_len and not released
         if self.release_t is not None and in_window:
             self.release_t = None  # the next window: closed again
-            self.restore_tracking = c.reset_offset and c.restore_offset
+            self.restore_tracking = (c.reset_offset and c.restore_offset) or (
+                c.release_ik and c.release_drop_offset and c.release_restore_offset
+            )
         if key != self._cycle_key:  # a new cycle's window: reset the per-window checks
             self._cycle_key = key
             self._cap_at_window = None
