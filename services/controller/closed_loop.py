@@ -306,7 +306,9 @@ class ClosedLoopTurn:
         may be off): the touching tips, which lie on the rim, correct it."""
         c = self.config
         ik = _release_ik()
-        tips = {k: v for k, v in ik.tip_positions(np.asarray(q, dtype=float)).items() if k in IK_TIPS}
+        tips = {
+            k: v for k, v in ik.tip_positions(np.asarray(q, dtype=float)).items() if k in IK_TIPS
+        }
         centre = CAP_CENTRE.copy()
         on = [k for k, v in touching.items() if v and k in tips]
         if on:

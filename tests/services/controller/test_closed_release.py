@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import math
-
 from types import SimpleNamespace
 
 import numpy as np
