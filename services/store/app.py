@@ -17,6 +17,7 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy.exc import SQLAlchemyError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -24,7 +25,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from services.store import compute, crud, figures
 from services.store.api.routes import figures as figure_routes
 from services.store.api.routes import health, manifolds, operations, pages
-from services.store.db import create_db_engine, upgrade
+from services.store.db import create_db_engine, database_identity, upgrade
+from services.store.schemas import CorruptData
 from services.store.settings import StoreSettings, get_settings
 from services.store.state import StoreState
 from shared.liveview.http import live_router
@@ -53,7 +55,9 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
                 from shared.bus import open_session
 
                 session = own_bus = open_session()
-            app.state.store = StoreState(settings=settings, engine=engine, bus=session)
+            app.state.store = StoreState(
+                settings=settings, engine=engine, bus=session, identity=_identity(engine)
+            )
             log.info(
                 "store on %s (bus %s)",
                 engine.url.render_as_string(hide_password=True),
@@ -91,6 +95,17 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     _install_openapi(app, with_auth=settings.token_value is not None)
     return app
+
+
+def _identity(engine: Any) -> tuple | None:
+    """The database's identity at start-up (``/healthz`` and writes compare against it)."""
+    try:
+        with engine.connect():  # a new SQLite file exists once connected
+            pass
+        return database_identity(engine)
+    except Exception as exc:  # noqa: BLE001 - not fatal here: /healthz reports it
+        log.warning("cannot identify the database at start-up: %s", exc)
+        return None
 
 
 # --- errors -----------------------------------------------------------------------
@@ -137,12 +152,26 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_503_SERVICE_UNAVAILABLE)
 
     @app.exception_handler(crud.CorruptArrayError)
-    async def corrupt(_request: Request, exc: crud.CorruptArrayError) -> JSONResponse:
-        log.error("%s", exc)
-        return JSONResponse(
-            {"detail": f"corrupted data, not served: {exc}"},
-            status_code=status.HTTP_500_INTERNAL_SERVER_ERROR,
+    async def corrupt(request: Request, exc: crud.CorruptArrayError) -> JSONResponse:
+        log.error("corrupt: %s %s: %s", request.method, request.url.path, exc)
+        body = CorruptData(
+            detail=f"corrupted data, not served: {exc}",
+            error="corrupted_data",
+            name=exc.name,
+            version=exc.version,
+            array=exc.array,
         )
+        return JSONResponse(body.model_dump(), status_code=status.HTTP_500_INTERNAL_SERVER_ERROR)
+
+    @app.exception_handler(SQLAlchemyError)
+    async def database_error(request: Request, exc: SQLAlchemyError) -> JSONResponse:
+        # A malformed database file or a lost server: one line in the log, a JSON answer.
+        first = str(getattr(exc, "orig", None) or exc).splitlines()[0][:200]
+        log.error("database error: %s %s: %s: %s", request.method, request.url.path,
+                  type(exc).__name__, first)  # fmt: skip
+        body = CorruptData(detail=f"database error: {type(exc).__name__}: {first}",
+                           error="database_error")  # fmt: skip
+        return JSONResponse(body.model_dump(), status_code=status.HTTP_500_INTERNAL_SERVER_ERROR)
 
 
 # --- OpenAPI ---------------------------------------------------------------------------

@@ -31,6 +31,19 @@ ROLES = ("latent", "postures")
 class CorruptArrayError(OperationError):
     """A stored array fails its checksum, or its dtype or shape is not the version's."""
 
+    def __init__(
+        self,
+        message: str,
+        *,
+        name: str | None = None,
+        version: int | None = None,
+        array: str | None = None,
+    ):
+        super().__init__(message)
+        self.name = name
+        self.version = version
+        self.array = array
+
 
 @dataclass(frozen=True)
 class NewVersion:
@@ -50,6 +63,11 @@ def checksum(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def array_checksum(array: np.ndarray) -> str:
+    """SHA-256 of an array's bytes as the store writes them (little-endian float64)."""
+    return checksum(np.ascontiguousarray(array, dtype=ARRAY_DTYPE).tobytes())
+
+
 def encode_array(role: str, array: np.ndarray) -> VersionArray:
     arr = np.ascontiguousarray(array, dtype=ARRAY_DTYPE)
     data = arr.tobytes()
@@ -67,10 +85,11 @@ def decode_array(
     so without it a recorded shape of the same size (transposed, say) would go unnoticed.
     """
     data = bytes(row.data)
-    if checksum(data) != row.sha256:
+    actual = checksum(data)
+    if actual != row.sha256:
         raise CorruptArrayError(
             f"stored array {row.role!r} of {where} fails its SHA-256 checksum "
-            f"(expected {row.sha256[:12]}..., got {checksum(data)[:12]}...): the data is corrupted"
+            f"(expected {row.sha256[:12]}..., got {actual[:12]}...): the data is corrupted"
         )
     if row.dtype != ARRAY_DTYPE.str:  # every array is written as <f8: another would misread it
         raise CorruptArrayError(
@@ -233,17 +252,37 @@ def count_manifolds(session: Session) -> int:
 
 def load_arrays(session: Session, *, row: ManifoldVersion) -> dict[str, np.ndarray]:
     """``{"latent": (n, q), "postures": (n, D)}``, checksums verified (CorruptArrayError)."""
+    return load_verified(session, row=row)[0]
+
+
+def load_verified(
+    session: Session, *, row: ManifoldVersion
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """(arrays, their SHA-256 as just computed from the bytes read and checked against the
+    stored ones); CorruptArrayError when an array is missing or does not check."""
     stmt = select(VersionArray).where(VersionArray.version_id == row.id)
     found = {a.role: a for a in session.scalars(stmt)}
-    where = f"manifold {row.manifold.name!r} version {row.version}"
+    name, number = row.manifold.name, row.version
+    where = f"manifold {name!r} version {number}"
     missing = [role for role in ROLES if role not in found]
     if missing:
-        raise CorruptArrayError(f"{where} has no stored {', '.join(missing)} array")
+        raise CorruptArrayError(
+            f"{where} has no stored {', '.join(missing)} array",
+            name=name,
+            version=number,
+            array=missing[0],
+        )
     shapes = {
         "latent": (row.n_samples, row.latent_dim),
         "postures": (row.n_samples, row.posture_dim),
     }
-    return {role: decode_array(found[role], where=where, expected=shapes[role]) for role in ROLES}
+    arrays = {}
+    for role in ROLES:
+        try:
+            arrays[role] = decode_array(found[role], where=where, expected=shapes[role])
+        except CorruptArrayError as exc:
+            raise CorruptArrayError(str(exc), name=name, version=number, array=role) from None
+    return arrays, {role: found[role].sha256 for role in ROLES}
 
 
 def checksums(session: Session, *, row: ManifoldVersion) -> dict[str, str]:

@@ -242,6 +242,16 @@ class ErrorDetail(BaseModel):
     detail: str
 
 
+class CorruptData(BaseModel):
+    """Body of a 500 for stored data that fails its check (never served)."""
+
+    detail: str = Field(description="what failed: which array of which version, and how")
+    error: Literal["corrupted_data", "database_error"]
+    name: str | None = Field(default=None, description="the manifold")
+    version: int | None = Field(default=None, description="the version")
+    array: str | None = Field(default=None, description="'latent' or 'postures'")
+
+
 class FieldError(BaseModel):
     type: str
     loc: list[str | int]

@@ -6,16 +6,24 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+from fastapi import HTTPException, status
 from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from services.store import compute, crud
+from services.store import compute, crud, db
 from services.store.models import ManifoldVersion
 from services.store.settings import StoreSettings
 from shared import keys
 from shared.messages import ManifoldAnnouncement
 
 log = logging.getLogger("mm.store")
+
+
+def model_key(name: str, version: int, sha256: dict[str, str]) -> tuple:
+    """A model's cache key: the version and the SHA-256 of its arrays' bytes."""
+    return (name, version, *(sha256[role] for role in crud.ROLES))
 
 
 @dataclass
@@ -26,6 +34,7 @@ class StoreState:
     models: compute.LRUCache = field(init=False)
     figures: compute.LRUCache = field(init=False)
     sessions: sessionmaker[Session] = field(init=False)
+    identity: tuple | None = None  # db.database_identity() at start-up
     alive_token: Any | None = None
     live: Any | None = None  # a shared.liveview.LiveView, made on the first /live request
 
@@ -34,13 +43,42 @@ class StoreState:
         self.figures = compute.LRUCache(self.settings.cache_size * 2)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
 
+    # --- the database -----------------------------------------------------------------
+    def database_problem(self) -> str | None:
+        """None while the database is the one opened at start-up, else what changed."""
+        try:
+            now = db.database_identity(self.engine)
+        except FileNotFoundError:
+            return f"the database file {db.sqlite_path(self.engine)} is gone (deleted?)"
+        except (OSError, SQLAlchemyError) as exc:
+            return f"the database does not answer: {type(exc).__name__}"
+        if self.identity is not None and now != self.identity:
+            what = "file" if now[0] == "sqlite" else "database"
+            return f"the database {what} was replaced since start-up ({self.identity} -> {now})"
+        return None
+
+    def require_database(self) -> None:
+        """503 unless the database is the one opened (checked before every write)."""
+        problem = self.database_problem()
+        if problem is not None:
+            log.error("database check failed: %s", problem)
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"database unavailable: {problem}")
+
     # --- models -------------------------------------------------------------------
     def model_for(self, session: Session, row: ManifoldVersion) -> compute.Loaded:
-        """The fitted model of a version, rebuilt from its verified arrays once and cached."""
-        key = (row.manifold.name, row.version)
+        """The fitted model of a version, from arrays verified on this very read."""
+        return self.verified(session, row)[1]
+
+    def verified(
+        self, session: Session, row: ManifoldVersion
+    ) -> tuple[dict[str, np.ndarray], compute.Loaded]:
+        """(arrays, model): the arrays are read and checked against their checksums on every
+        call (CorruptArrayError); the model rebuilt from them is cached under those checksums,
+        so a cached model is only ever served for bytes that were just verified."""
+        arrays, sha256 = crud.load_verified(session, row=row)
+        key = model_key(row.manifold.name, row.version, sha256)
 
         def build() -> compute.Loaded:
-            arrays = crud.load_arrays(session, row=row)
             return compute.rebuild(
                 meta=row.model_meta,
                 hyperparams=row.hyperparams,
@@ -49,10 +87,18 @@ class StoreState:
                 sequence_ids=row.sequence_ids or None,
             )
 
-        return self.models.get_or_build(key, build)
+        return arrays, self.models.get_or_build(key, build)
+
+    def remember(self, name: str, version: int, loaded: compute.Loaded) -> None:
+        """Cache the model of a version just uploaded (under its arrays' checksums)."""
+        sha256 = {
+            "latent": crud.array_checksum(loaded.ukr.X_),
+            "postures": crud.array_checksum(loaded.ukr.Y_),
+        }
+        self.models.get_or_build(model_key(name, version, sha256), lambda: loaded)
 
     def forget(self, name: str, version: int) -> None:
-        self.models.evict(lambda k: k == (name, version))
+        self.models.evict(lambda k: k[:2] == (name, version))
         self.figures.evict(lambda k: k[:2] == (name, version))
 
     # --- live view --------------------------------------------------------------------

@@ -9,7 +9,7 @@ from sqlalchemy.orm import Session
 
 from services.store import crud
 from services.store.models import ManifoldVersion
-from services.store.schemas import ErrorDetail, ValidationErrorBody
+from services.store.schemas import CorruptData, ErrorDetail, ValidationErrorBody
 from shared import keys
 
 NamePath = Annotated[
@@ -38,8 +38,17 @@ BODY = {
     413: error("request body larger than MM_STORE_MAX_BODY_BYTES"),
     **INVALID,
 }
-CORRUPT = {500: error("a stored array fails its checksum: the data is corrupted, not served")}
-WRITE = {401: error("missing or wrong bearer token (when MM_STORE_TOKEN is set)")}
+CORRUPT = {
+    500: error(
+        "a stored array fails its checksum (error 'corrupted_data'), or the database fails "
+        "(error 'database_error'): nothing is served, and the store logs the same line",
+        CorruptData,
+    )
+}
+WRITE = {
+    401: error("missing or wrong bearer token (when MM_STORE_TOKEN is set)"),
+    503: error("the database is not the one opened at start-up (deleted or replaced file)"),
+}
 
 
 def version_or_404(session: Session, name: str, version: int | None) -> ManifoldVersion:

@@ -16,9 +16,17 @@ router = APIRouter(tags=["health"])
 @router.get(
     "/healthz",
     response_model=Health,
-    responses={503: error("the database does not answer")},
+    responses={
+        503: error(
+            "the database does not answer, or is not the one opened at start-up "
+            "(SQLite: the file was deleted or replaced; PostgreSQL: another database)"
+        )
+    },
 )
 def healthz(session: SessionDep, state: StateDep) -> Health:
+    problem = state.database_problem()
+    if problem is not None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"database unavailable: {problem}")
     try:
         count = crud.count_manifolds(session)
     except SQLAlchemyError as exc:

@@ -81,6 +81,7 @@ def upload(
     body: ManifoldCreate, session: SessionDep, state: StateDep, settings: SettingsDep
 ) -> ManifoldCreated:
     """Store a fitted model as the next version of ``name`` and announce it on Zenoh."""
+    state.require_database()
     try:
         parsed = compute.parse_model_document(
             body.model.model_dump(exclude_unset=True), max_samples=settings.max_samples
@@ -101,7 +102,7 @@ def upload(
         session, name=body.name, new=new, commit_delay_s=settings.test_commit_delay_s
     )
     log.info("stored %s v%d (%d samples)", body.name, row.version, row.n_samples)
-    state.models.get_or_build((body.name, row.version), lambda: parsed.loaded)
+    state.remember(body.name, row.version, parsed.loaded)
     state.announce(row)
     return ManifoldCreated(
         name=body.name,
@@ -162,8 +163,7 @@ def get_manifold(
             media_type=OCTET,
             headers={"Content-Disposition": f'attachment; filename="{name}-v{row.version}.npz"'},
         )
-    stored = crud.load_arrays(session, row=row)  # checksums verified on every read
-    loaded = state.model_for(session, row)
+    stored, loaded = state.verified(session, row)  # checksums verified on every read
     lo, hi = compute.latent_extent(loaded.ukr)
     versions = crud.list_version_numbers(session, manifold_id=row.manifold_id)
     return ManifoldDetail(
@@ -214,6 +214,7 @@ def delete_version(
     state: StateDep,
 ) -> VersionDeleted:
     """Delete one version; its number is never given to another upload."""
+    state.require_database()
     if not crud.delete_version(session, name=name, version=version):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no version {version} of manifold {name!r}")
     state.forget(name, version)
