@@ -103,6 +103,12 @@ class StoreClientSettings(MMSettings):
     url: str = Field(default="http://127.0.0.1:8070", pattern=r"^https?://")
     token: str | None = Field(default=None, description="bearer token for writes")
     timeout_s: float = Field(default=10.0, gt=0, le=600)
+    upload_timeout_s: float = Field(
+        default=60.0, gt=0, le=3600, description="per attempt of an upload (one large request)"
+    )
+    upload_attempts: int = Field(
+        default=5, ge=1, le=20, description="attempts of an upload, all with one Idempotency-Key"
+    )
 
 
 class SettingsError(InputError):

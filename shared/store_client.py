@@ -16,6 +16,9 @@ fix: :class:`StoreUnavailable` (cannot connect), :class:`StoreNotFound` (404),
 
 from __future__ import annotations
 
+import logging
+import time
+import uuid
 from typing import Any
 
 import httpx
@@ -34,6 +37,12 @@ __all__ = [
     "StoreServerError",
     "StoreUnavailable",
 ]
+
+
+log = logging.getLogger("mm.store_client")
+
+#: Answers after which an upload is sent again (with the same Idempotency-Key).
+RETRY_STATUSES = frozenset({502, 503, 504})
 
 
 class StoreError(ManifoldsError, RuntimeError):
@@ -91,6 +100,7 @@ class StoreClient:
         transport: httpx.BaseTransport | None = None,
     ):
         settings = settings or StoreClientSettings()
+        self.settings = settings
         self.url = (url or settings.url).rstrip("/")
         self.token = token if token is not None else settings.token
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
@@ -246,10 +256,18 @@ class StoreClient:
         task: str = DEFAULT_TASK,
         method: str = "paper",
         metrics: dict[str, float] | None = None,
+        idempotency_key: str | None = None,
+        attempts: int | None = None,
+        timeout_s: float | None = None,
     ) -> dict[str, Any]:
         """Store ``model`` (a fitted UKR or its ``to_dict()``) as the next version of ``name``.
 
-        Returns ``{"name", "version", "task", "method", "created_at"}``.
+        Returns ``{"name", "version", "task", "method", "created_at", "replayed"}``.
+        Every attempt carries one ``Idempotency-Key`` (``idempotency_key`` or a new UUID):
+        when an answer is lost (a timeout, a dropped connection, a 502/503/504) the upload
+        is sent again, and the store answers with the version the first attempt stored
+        (``replayed``: True) instead of storing a second one. ``attempts`` (default
+        MM_STORE_UPLOAD_ATTEMPTS) bounds the tries, with a backoff of 0.25, 0.5, 1 ... s.
         """
         document = model if isinstance(model, dict) else model.to_dict()
         body = {
@@ -259,7 +277,36 @@ class StoreClient:
             "model": document,
             "metrics": {k: float(v) for k, v in (metrics or {}).items()},
         }
-        return self._request("POST", "/manifolds", json=body).json()
+        key = idempotency_key or str(uuid.uuid4())
+        attempts = attempts or self.settings.upload_attempts
+        timeout = timeout_s or self.settings.upload_timeout_s
+        for attempt in range(1, attempts + 1):
+            try:
+                response = self._request(
+                    "POST",
+                    "/manifolds",
+                    json=body,
+                    headers={"Idempotency-Key": key},
+                    timeout=timeout,
+                )
+            except (StoreUnavailable, StoreServerError) as exc:
+                retry = isinstance(exc, StoreUnavailable) or exc.status in RETRY_STATUSES
+                if not retry or attempt == attempts:
+                    raise type(exc)(
+                        f"{exc} (upload of {name!r} with Idempotency-Key {key}: {attempt} "
+                        "attempt(s); a version may be stored: retry with the same key to learn)",
+                        exc.status,
+                        exc.detail,
+                    ) from None
+                log.warning("upload of %r, attempt %d of %d: %s; retrying with the same "
+                            "Idempotency-Key", name, attempt, attempts, exc)  # fmt: skip
+                time.sleep(min(0.25 * 2 ** (attempt - 1), 5.0))
+                continue
+            created = response.json()
+            created["replayed"] = response.status_code == 200
+            created["idempotency_key"] = key
+            return created
+        raise AssertionError("unreachable")
 
     def delete_version(self, name: str, version: int) -> None:
         self._request("DELETE", f"/manifolds/{name}/versions/{int(version)}")

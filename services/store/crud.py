@@ -17,6 +17,7 @@ import numpy as np
 from sqlalchemy import func, select, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from services.store.models import Manifold, ManifoldVersion, VersionArray, utcnow
@@ -140,12 +141,71 @@ def _next_version_number(session: Session, *, name: str) -> tuple[int, int]:
     return int(manifold_id), int(number)
 
 
+class IdempotencyConflict(OperationError):
+    """An Idempotency-Key already names a version uploaded with a different body (-> 409)."""
+
+
+@dataclass(frozen=True)
+class Upload:
+    """What ``create_version`` did: the version, and False when a retry found it stored."""
+
+    row: ManifoldVersion
+    created: bool
+
+
+def find_by_key(session: Session, *, name: str, key: str) -> ManifoldVersion | None:
+    stmt = (
+        select(ManifoldVersion)
+        .join(Manifold)
+        .where(Manifold.name == name, ManifoldVersion.idempotency_key == key)
+    )
+    return session.scalars(stmt).first()
+
+
+def _replay(session: Session, *, name: str, key: str, request_sha256: str | None) -> Upload:
+    """The version stored under ``key`` (the transaction that found it is rolled back)."""
+    session.rollback()
+    row = find_by_key(session, name=name, key=key)
+    if row is None:  # deleted meanwhile: cannot happen under the manifold's lock; say so
+        raise IdempotencyConflict(f"Idempotency-Key {key!r} of {name!r}: version vanished")
+    if request_sha256 is not None and row.request_sha256 not in (None, request_sha256):
+        raise IdempotencyConflict(
+            f"Idempotency-Key {key!r} already stored version {row.version} of {name!r} "
+            "with a different request body: use a new key for a new upload"
+        )
+    return Upload(row=row, created=False)
+
+
 def create_version(
     session: Session, *, name: str, new: NewVersion, commit_delay_s: float = 0.0
 ) -> ManifoldVersion:
     """Store a new immutable version of ``name`` (created if new) and commit it."""
+    return upload_version(session, name=name, new=new, commit_delay_s=commit_delay_s).row
+
+
+def upload_version(
+    session: Session,
+    *,
+    name: str,
+    new: NewVersion,
+    idempotency_key: str | None = None,
+    request_sha256: str | None = None,
+    commit_delay_s: float = 0.0,
+) -> Upload:
+    """Store a new immutable version of ``name`` (created if new) and commit it.
+
+    With ``idempotency_key``, an upload that finds a version stored under the same key
+    (a retry of an upload whose answer was lost) creates nothing and returns that version.
+    The lookup runs after the manifold's lock is taken, so a retry that races the
+    original waits for its commit and then finds it; the unique index backs this up.
+    """
     try:
         manifold_id, number = _next_version_number(session, name=name)
+        if (
+            idempotency_key is not None
+            and find_by_key(session, name=name, key=idempotency_key) is not None
+        ):
+            return _replay(session, name=name, key=idempotency_key, request_sha256=request_sha256)
         row = ManifoldVersion(
             manifold_id=manifold_id,
             version=number,
@@ -158,6 +218,8 @@ def create_version(
             n_samples=int(new.latent.shape[0]),
             latent_dim=int(new.latent.shape[1]),
             posture_dim=int(new.postures.shape[1]),
+            idempotency_key=idempotency_key,
+            request_sha256=request_sha256 if idempotency_key is not None else None,
             arrays=[encode_array("latent", new.latent), encode_array("postures", new.postures)],
         )
         session.add(row)
@@ -172,11 +234,16 @@ def create_version(
             )
             time.sleep(commit_delay_s)
         session.commit()
+    except IntegrityError:
+        if idempotency_key is None:
+            session.rollback()
+            raise
+        return _replay(session, name=name, key=idempotency_key, request_sha256=request_sha256)
     except BaseException:
         session.rollback()
         raise
     session.refresh(row)
-    return row
+    return Upload(row=row, created=True)
 
 
 def delete_version(session: Session, *, name: str, version: int) -> bool:

@@ -15,6 +15,7 @@ from sqlalchemy import (
     JSON,
     DateTime,
     ForeignKey,
+    Index,
     Integer,
     LargeBinary,
     MetaData,
@@ -61,7 +62,11 @@ class Manifold(Base):
 
 class ManifoldVersion(Base):
     __tablename__ = "manifold_versions"
-    __table_args__ = (UniqueConstraint("manifold_id", "version", name="uq_manifold_version"),)
+    __table_args__ = (
+        UniqueConstraint("manifold_id", "version", name="uq_manifold_version"),
+        # NULLs are distinct: uploads without a key never collide.
+        Index("uq_manifold_versions_idempotency", "manifold_id", "idempotency_key", unique=True),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     manifold_id: Mapped[int] = mapped_column(
@@ -81,6 +86,10 @@ class ManifoldVersion(Base):
     latent_dim: Mapped[int] = mapped_column(Integer)
     posture_dim: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # The upload's Idempotency-Key (unique per manifold) and the SHA-256 of its body, so a
+    # retried upload gets this version back and a different body under the same key a 409.
+    idempotency_key: Mapped[str | None] = mapped_column(String(128), default=None)
+    request_sha256: Mapped[str | None] = mapped_column(String(64), default=None)
 
     manifold: Mapped[Manifold] = relationship(back_populates="versions")
     arrays: Mapped[list[VersionArray]] = relationship(

@@ -62,7 +62,9 @@ class StoreState:
         problem = self.database_problem()
         if problem is not None:
             log.error("database check failed: %s", problem)
-            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"database unavailable: {problem}")
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE, f"database unavailable: {problem}"
+            )
 
     # --- models -------------------------------------------------------------------
     def model_for(self, session: Session, row: ManifoldVersion) -> compute.Loaded:

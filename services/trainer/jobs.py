@@ -34,7 +34,6 @@ from shared.ukr import limit_blas_threads
 log = logging.getLogger("mm.trainer")
 
 Progress = Callable[[str, float, str], None]
-UPLOAD_TIMEOUT_S = 60.0
 #: upload(name, manifold, *, task, method, metrics) -> stored version
 Uploader = Callable[..., int]
 
@@ -66,9 +65,13 @@ def store_upload(
     from shared.store_client import StoreClient
 
     settings = StoreClientSettings()
-    # an upload is one large request, rare and worth waiting for on a busy machine
-    with StoreClient(settings, timeout_s=max(settings.timeout_s, UPLOAD_TIMEOUT_S)) as store:
+    # One Idempotency-Key for every attempt: after a timeout the retry learns the version
+    # the store committed instead of storing a second one (or reporting a failure).
+    with StoreClient(settings) as store:
         created = store.upload(name, manifold.to_dict(), task=task, method=method, metrics=metrics)
+    if created.get("replayed"):
+        log.info("%s v%s was stored by an earlier attempt (Idempotency-Key %s)", name,
+                 created["version"], created.get("idempotency_key"))  # fmt: skip
     return int(created["version"])
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Query, Request, Response, status
+from fastapi import APIRouter, Header, HTTPException, Path, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from services.store import compute, crud
@@ -17,6 +17,7 @@ from services.store.api.common import (
     WRITE,
     NamePath,
     VersionQuery,
+    error,
     version_or_404,
 )
 from services.store.api.deps import SessionDep, SettingsDep, StateDep, Writer
@@ -70,15 +71,42 @@ def list_manifolds(
     )
 
 
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,127}$",
+        description="a key of the client's choosing (a UUID, say), stored with the version "
+        "and unique per manifold name: an upload retried with the same key and body gets "
+        "the version stored the first time (200) instead of a second one",
+        examples=["2f1c6a0e-5d3b-4c1e-9a7e-0b8f3d2c1a90"],
+    ),
+]
+
+
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
     response_model=ManifoldCreated,
-    responses={**WRITE, **BODY},
+    responses={
+        200: {
+            "model": ManifoldCreated,
+            "description": "a retry: the version already stored under this Idempotency-Key "
+            "(header `Idempotent-Replayed: true`); nothing new is stored",
+        },
+        409: error("this Idempotency-Key already stored a version with a different body"),
+        **WRITE,
+        **BODY,
+    },
     dependencies=[Writer],
 )
 def upload(
-    body: ManifoldCreate, session: SessionDep, state: StateDep, settings: SettingsDep
+    body: ManifoldCreate,
+    session: SessionDep,
+    state: StateDep,
+    settings: SettingsDep,
+    response: Response,
+    idempotency_key: IdempotencyKey = None,
 ) -> ManifoldCreated:
     """Store a fitted model as the next version of ``name`` and announce it on Zenoh."""
     state.require_database()
@@ -98,12 +126,27 @@ def upload(
         latent=parsed.latent,
         postures=parsed.postures,
     )
-    row = crud.create_version(
-        session, name=body.name, new=new, commit_delay_s=settings.test_commit_delay_s
-    )
-    log.info("stored %s v%d (%d samples)", body.name, row.version, row.n_samples)
-    state.remember(body.name, row.version, parsed.loaded)
-    state.announce(row)
+    try:
+        done = crud.upload_version(
+            session,
+            name=body.name,
+            new=new,
+            idempotency_key=idempotency_key,
+            request_sha256=crud.checksum(body.model_dump_json().encode()),
+            commit_delay_s=settings.test_commit_delay_s,
+        )
+    except crud.IdempotencyConflict as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    row = done.row
+    if done.created:
+        log.info("stored %s v%d (%d samples)", body.name, row.version, row.n_samples)
+        state.remember(body.name, row.version, parsed.loaded)
+        state.announce(row)
+    else:
+        log.info("upload retried with Idempotency-Key %s: %s v%d", idempotency_key, body.name,
+                 row.version)  # fmt: skip
+        response.status_code = status.HTTP_200_OK
+        response.headers["Idempotent-Replayed"] = "true"
     return ManifoldCreated(
         name=body.name,
         version=row.version,
