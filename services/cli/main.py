@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "train": "services.trainer.cli",
     "turn": "services.controller.cli",
     "evaluate": "services.controller.evaluate",
+    "store": "services.store.cli",
     "demo": "services.demo.command",
 }
 

@@ -186,6 +186,7 @@ def _install_openapi(app: FastAPI, *, with_auth: bool) -> None:
                 description=app.description,
                 routes=app.routes,
             )
+            _add_links(schema)
             if not with_auth:
                 schema.get("components", {}).pop("securitySchemes", None)
                 for item in schema.get("paths", {}).values():
@@ -196,6 +197,57 @@ def _install_openapi(app: FastAPI, *, with_auth: bool) -> None:
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+#: Operations on one version, reached from an answer that names it (OpenAPI links, so
+#: that clients and schemathesis' stateful phase can follow create -> read/compute/figures).
+VERSION_OPERATIONS = {
+    "GetVersion": ("GET", "/manifolds/{name}"),
+    "GetDocument": ("GET", "/manifolds/{name}/document"),
+    "Evaluate": ("POST", "/manifolds/{name}/evaluate"),
+    "Project": ("POST", "/manifolds/{name}/project"),
+    "Trajectory": ("GET", "/manifolds/{name}/trajectory"),
+    "LatentFigure": ("GET", "/manifolds/{name}/figures/latent.png"),
+    "GridFigure": ("GET", "/manifolds/{name}/figures/grid.png"),
+}
+DELETE_VERSION = ("DELETE", "/manifolds/{name}/versions/{version}")
+
+
+def _add_links(schema: dict[str, Any]) -> None:
+    """Links from the answers that name a version to every operation on it."""
+    paths = schema.get("paths", {})
+
+    def op_id(method: str, path: str) -> str | None:
+        return paths.get(path, {}).get(method.lower(), {}).get("operationId")
+
+    def links(pointer: str, *, delete: bool) -> dict[str, Any]:
+        name, version = f"$response.body#{pointer}/name", f"$response.body#{pointer}/version"
+        out = {}
+        for link, (method, path) in VERSION_OPERATIONS.items():
+            if (target := op_id(method, path)) is not None:
+                out[link] = {
+                    "operationId": target,
+                    "parameters": {"path.name": name, "query.version": version},
+                    "description": f"{method} {path} of the version in this answer",
+                }
+        if delete and (target := op_id(*DELETE_VERSION)) is not None:
+            out["DeleteVersion"] = {
+                "operationId": target,
+                "parameters": {"path.name": name, "path.version": version},
+                "description": "delete the version in this answer",
+            }
+        return out
+
+    sources = {
+        ("post", "/manifolds"): [("201", "", True), ("200", "", True)],
+        ("get", "/manifolds"): [("200", "/items/0", False)],
+        ("get", "/manifolds/{name}"): [("200", "", False)],
+    }
+    for (method, path), answers in sources.items():
+        responses = paths.get(path, {}).get(method, {}).get("responses", {})
+        for code, pointer, delete in answers:
+            if code in responses:
+                responses[code]["links"] = links(pointer, delete=delete)
 
 
 # --- request size ---------------------------------------------------------------------

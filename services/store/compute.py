@@ -88,6 +88,10 @@ def parse_model_document(doc: dict[str, Any], *, max_samples: int) -> ParsedMode
     if X.shape[0] > max_samples:
         raise InvalidRequest(f"model has {X.shape[0]} samples; this store accepts {max_samples}")
     seq = doc.get("sequence_ids")
+    if seq is not None and len(seq) == 0:
+        # An empty list says "no sequence ids" as null does (schema-valid, so accepted).
+        doc = {**doc, "sequence_ids": None}
+        seq = None
     if seq is not None and len(seq) != X.shape[0]:
         raise InvalidRequest(
             f"model.sequence_ids has {len(seq)} entries but there are {X.shape[0]} samples"

@@ -116,7 +116,7 @@ class ModelDocument(StrictModel):
         description="postures (n, D) [rad], JOINT_NAMES order for the hand"
     )
     sequence_ids: Annotated[list[SequenceId], Field(max_length=MAX_SAMPLES)] | None = Field(
-        description="demonstration sequence of each sample (n,), or null"
+        description="demonstration sequence of each sample (n,); null or [] for none"
     )
     objective_history: Annotated[list[FiniteFloat], Field(max_length=MAX_SAMPLES)]
     manifold: ManifoldConventions | None = Field(
@@ -126,6 +126,12 @@ class ModelDocument(StrictModel):
 
 # --- manifolds -------------------------------------------------------------------
 class ManifoldCreate(StrictModel):
+    """An upload. Beyond this schema (JSON Schema cannot relate two lists' lengths), the
+    store answers 422 naming the field unless: ``model.X`` and ``model.Y`` have the same
+    number of rows n, each of one length (q = ``n_components``, D = ``n_features_in``);
+    ``model.sequence_ids`` is null, empty or n long; the model loads (``UKR.from_dict``,
+    and ``Manifold.from_dict`` for a 2-D latent space or with ``manifold``)."""
+
     name: Name
     task: Name = DEFAULT_TASK
     method: Name = Field(default=METHODS[0], examples=list(METHODS))
