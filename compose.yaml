@@ -53,7 +53,10 @@ services:
       MM_STORE_HOST: 0.0.0.0
       MM_STORE_PORT: "8070"
       MM_STORE_DATABASE_URL: postgresql+psycopg://manifolds:manifolds@postgres:5432/manifolds
-      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+      # Writes need this token (docs/operations.md); there is no blank default.
+      MM_STORE_TOKEN_FILE: /run/secrets/store_token
+    secrets:
+      - store_token
     ports:
       - "${MM_BIND_ADDRESS:-127.0.0.1}:8070:8070"
     depends_on:
@@ -100,8 +103,10 @@ services:
     command: ["python", "-m", "services.trainer"]
     environment:
       <<: *service-env
-      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+      MM_STORE_TOKEN_FILE: /run/secrets/store_token  # the trainer uploads
       MM_DATA_DIR: /data  # `dataset` names in train requests are read from here
+    secrets:
+      - store_token
     volumes:
       - demos:/data:ro
     depends_on:
@@ -139,6 +144,12 @@ services:
     healthcheck:
       <<: *alive-check
       test: ["CMD", "manifolds", "status", "--require", "ros2"]
+
+secrets:
+  # The store's write token: one line, e.g.
+  #   mkdir -p secrets && python -c "import secrets; print(secrets.token_hex(32))" > secrets/store_token
+  store_token:
+    file: ${MM_STORE_TOKEN_SECRET:-./secrets/store_token}
 
 volumes:
   pgdata:

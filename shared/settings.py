@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn, TypeVar
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from shared import keys
@@ -102,6 +102,9 @@ class StoreClientSettings(MMSettings):
 
     url: str = Field(default="http://127.0.0.1:8070", pattern=r"^https?://")
     token: str | None = Field(default=None, description="bearer token for writes")
+    token_file: Path | None = Field(
+        default=None, description="a file holding the token (used when MM_STORE_TOKEN is unset)"
+    )
     timeout_s: float = Field(default=10.0, gt=0, le=600)
     upload_timeout_s: float = Field(
         default=60.0, gt=0, le=3600, description="per attempt of an upload (one large request)"
@@ -109,6 +112,23 @@ class StoreClientSettings(MMSettings):
     upload_attempts: int = Field(
         default=5, ge=1, le=20, description="attempts of an upload, all with one Idempotency-Key"
     )
+
+    @model_validator(mode="after")
+    def _token_from_file(self) -> StoreClientSettings:
+        if self.token is None and self.token_file is not None:
+            self.token = read_secret(self.token_file, "MM_STORE_TOKEN_FILE")
+        return self
+
+
+def read_secret(path: Path, variable: str) -> str:
+    """The one-line secret in ``path`` (a compose secret file), stripped; never empty."""
+    try:
+        value = Path(path).read_text(encoding="utf-8").strip()
+    except OSError as exc:
+        raise ValueError(f"{variable}: cannot read {path}: {exc.strerror}") from None
+    if not value:
+        raise ValueError(f"{variable}: {path} is empty")
+    return value
 
 
 class SettingsError(InputError):

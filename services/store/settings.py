@@ -8,7 +8,7 @@ from pathlib import Path
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from shared.settings import MMSettings, load
+from shared.settings import MMSettings, load, read_secret
 
 MiB = 1024 * 1024
 
@@ -28,6 +28,10 @@ class StoreSettings(MMSettings):
     token: SecretStr | None = Field(
         default=None, description="when set, POST and DELETE need 'Authorization: Bearer <token>'"
     )
+    token_file: Path | None = Field(
+        default=None,
+        description="a file holding the token (a compose secret); used when MM_STORE_TOKEN is unset",
+    )
     max_body_bytes: int = Field(default=64 * MiB, ge=1024, le=4096 * MiB)
     max_samples: int = Field(default=100_000, ge=1, description="samples per uploaded model")
     max_points: int = Field(default=10_000, ge=1, description="points per evaluate/project call")
@@ -45,6 +49,8 @@ class StoreSettings(MMSettings):
 
     @model_validator(mode="after")
     def _default_database(self) -> StoreSettings:
+        if self.token is None and self.token_file is not None:
+            self.token = SecretStr(read_secret(self.token_file, "MM_STORE_TOKEN_FILE"))
         if self.token is not None and not self.token.get_secret_value().strip():
             self.token = None
         if not self.database_url:

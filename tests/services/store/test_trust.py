@@ -146,3 +146,22 @@ def test_healthz_fails_when_the_database_stops_answering(backend_url: str, tmp_p
         assert r.status_code == 503, r.text
         r = c.get("/manifolds/cap")
         assert r.status_code == 500 and r.json()["error"] == "database_error", r.text
+
+
+def test_writes_need_the_token_from_a_secret_file(tmp_path: Path) -> None:
+    """compose passes the token as a secret file (MM_STORE_TOKEN_FILE); no blank default."""
+    secret = tmp_path / "store_token"
+    secret.write_text("file-token\n")
+    settings = StoreSettings(
+        database_url=f"sqlite:///{tmp_path / 's.sqlite3'}", token_file=secret, bus=False
+    )
+    body = upload_body("cap", make_model().to_dict())
+    with live_store(settings) as live:
+        with live.client() as c:
+            assert c.post("/manifolds", json=body).status_code == 401
+            assert c.get("/healthz").status_code == 200  # reads stay open
+        with live.client("file-token") as c:
+            assert c.post("/manifolds", json=body).status_code == 201
+    secret.write_text("  \n")
+    with pytest.raises(ValueError, match="MM_STORE_TOKEN_FILE: .* is empty"):
+        StoreSettings(token_file=secret)
