@@ -1,11 +1,16 @@
-"""``schemathesis run --checks all`` against the live OpenAPI schema (bounded examples and time).
+"""``schemathesis run --checks all`` against the live OpenAPI schema, two seeds (issue 17).
 
-The server has no token (so the schema declares no auth) and holds one manifold
-named like the schema's example name, so generated requests reach real data.
+The server has no token (so the schema declares no auth and the writes are fuzzed too) and
+holds two manifolds of four versions each, named as ``schemathesis.toml`` binds them, so
+that generated requests reach real data and the stateful phase follows the OpenAPI links
+from ``GET /manifolds`` to every operation on a version. Only positive_data_acceptance is
+relaxed, and only for the rules JSON Schema cannot state (see the toml). The coverage phase
+is deterministic, so the second seed runs the seeded phases only.
 """
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -17,40 +22,56 @@ from tests.services.store.helpers import live_store, make_document, upload_body
 
 SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 CONFIG = Path(__file__).with_name("schemathesis.toml")
+RUNS = ((1, "examples,coverage,fuzzing,stateful"), (2, "examples,fuzzing,stateful"))
+#: Operations on one version that the links from GET /manifolds lead to (app.VERSION_OPERATIONS).
+LINKED_OPERATIONS = 7
 
 
 @pytest.mark.slow
-def test_schemathesis_all_checks_pass(tmp_path) -> None:
+def test_schemathesis_all_checks_pass_with_two_seeds(tmp_path) -> None:
     settings = StoreSettings(database_url=f"sqlite:///{tmp_path / 's.sqlite3'}", bus=False)
+    outputs = []
     with live_store(settings) as store, store.client() as c:
-        assert (
-            c.post("/manifolds", json=upload_body("cap-turning", make_document())).status_code
-            == 201
-        )
-        # The first grid.png renders ~100 MuJoCo frames (seconds on a loaded 2-core
-        # machine); later requests hit the per-version cache. Warm it, and bound the
-        # response time generously: this suite checks behaviour, `make bench` speed.
-        assert c.get("/manifolds/cap-turning/figures/grid.png", timeout=120).status_code == 200
-        cmd = [
-            str(SCHEMATHESIS),
-            "--config-file",
-            str(CONFIG),
-            "run",
-            f"{store.url}/openapi.json",
-            "--checks",
-            "all",
-            "--max-examples",
-            "8",
-            "--seed",
-            "1",
-            "--request-timeout",
-            "60",
-            "--max-response-time",
-            "60",
-            "--no-color",
-        ]
-        try:
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=150, cwd=tmp_path)
-        except subprocess.TimeoutExpired as exc:
-            pytest.fail(f"schemathesis did not finish in 150 s:\n{(exc.stdout or '')[-3000:]}")
-    assert done.returncode == 0, done.stdout[-6000:] + done.stderr[-2000:]
+        for seed in range(4):
+            for name in ("cap-turning", "cap-kept"):
+                r = c.post("/manifolds", json=upload_body(name, make_document(seed=seed)))
+                assert r.status_code == 201, r.text
+        # The first grid.png renders ~100 MuJoCo frames (seconds on an idle 2-core machine,
+        # minutes on a loaded one); later requests hit the per-version cache. Warm it, with
+        # a generous bound: this suite checks behaviour, `make bench` speed.
+        for v in (3, 4):
+            r = c.get("/manifolds/cap-kept/figures/grid.png", params={"version": v}, timeout=300)
+            assert r.status_code == 200
+        for seed, phases in RUNS:
+            cmd = [
+                str(SCHEMATHESIS),
+                "--config-file",
+                str(CONFIG),
+                "run",
+                f"{store.url}/openapi.json",
+                "--checks",
+                "all",
+                "--phases",
+                phases,
+                "--max-examples",
+                "5",
+                "--seed",
+                str(seed),
+                "--request-timeout",
+                "120",
+                "--max-response-time",
+                "120",
+                "--no-color",
+            ]
+            try:
+                done = subprocess.run(
+                    cmd, capture_output=True, text=True, timeout=400, cwd=tmp_path
+                )
+            except subprocess.TimeoutExpired as exc:
+                pytest.fail(f"schemathesis did not finish in 400 s:\n{(exc.stdout or '')[-3000:]}")
+            assert done.returncode == 0, done.stdout[-6000:] + done.stderr[-2000:]
+            assert "ST202" not in done.stdout
+            outputs.append(done.stdout)
+    for out in outputs:
+        covered = re.search(r"API Links:\s+(\d+) covered", out)
+        assert covered and int(covered.group(1)) >= LINKED_OPERATIONS, out[-3000:]
