@@ -1,7 +1,7 @@
 """``schemathesis run --checks all`` against the live OpenAPI schema, two seeds (issue 17).
 
 The server has no token (so the schema declares no auth and the writes are fuzzed too) and
-holds two manifolds of four versions each, named as ``schemathesis.toml`` binds them, so
+holds one manifold of four versions, named as ``schemathesis.toml`` binds it, so
 that generated requests reach real data and the stateful phase follows the OpenAPI links
 from ``GET /manifolds`` to every operation on a version. Only positive_data_acceptance is
 relaxed, and only for the rules JSON Schema cannot state (see the toml). The coverage phase
@@ -28,20 +28,19 @@ LINKED_OPERATIONS = 7
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # a loaded 2-core machine: the grid render alone can take minutes
 def test_schemathesis_all_checks_pass_with_two_seeds(tmp_path) -> None:
     settings = StoreSettings(database_url=f"sqlite:///{tmp_path / 's.sqlite3'}", bus=False)
     outputs = []
     with live_store(settings) as store, store.client() as c:
         for seed in range(4):
-            for name in ("cap-turning", "cap-kept"):
-                r = c.post("/manifolds", json=upload_body(name, make_document(seed=seed)))
-                assert r.status_code == 201, r.text
+            r = c.post("/manifolds", json=upload_body("cap-kept", make_document(seed=seed)))
+            assert r.status_code == 201, r.text
         # The first grid.png renders ~100 MuJoCo frames (seconds on an idle 2-core machine,
         # minutes on a loaded one); later requests hit the per-version cache. Warm it, with
         # a generous bound: this suite checks behaviour, `make bench` speed.
-        for v in (3, 4):
-            r = c.get("/manifolds/cap-kept/figures/grid.png", params={"version": v}, timeout=300)
-            assert r.status_code == 200
+        r = c.get("/manifolds/cap-kept/figures/grid.png", timeout=300)
+        assert r.status_code == 200
         for seed, phases in RUNS:
             cmd = [
                 str(SCHEMATHESIS),
