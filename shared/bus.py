@@ -12,6 +12,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -40,8 +41,8 @@ class BusError(UnavailableError):
     """The bus could not be reached or used; the message names the setting to fix."""
 
 
-def _base_config(mode: str, lease_ms: int) -> zenoh.Config:
-    conf = zenoh.Config()
+def _base_config(mode: str, lease_ms: int, conf: zenoh.Config | None = None) -> zenoh.Config:
+    conf = conf or zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     # Explicit wiring only: no multicast discovery, and no gossip (else clients
     # behind the router would find each other and bypass it).
@@ -56,11 +57,29 @@ def client_config(settings: BusSettings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     conf.insert_json5("connect/timeout_ms", str(int(settings.connect_timeout_ms)))
     conf.insert_json5("connect/exit_on_failure", "true")
+    if settings.username is not None and settings.password is not None:
+        credentials = {"user": settings.username, "password": settings.password.get_secret_value()}
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials))
+    if settings.tls_root_ca is not None:
+        conf.insert_json5(
+            "transport/link/tls/root_ca_certificate", json.dumps(str(settings.tls_root_ca))
+        )
     return conf
 
 
 def router_config(settings: RouterSettings) -> zenoh.Config:
-    conf = _base_config("router", settings.lease_ms)
+    """Router mode on ``MM_ROUTER_LISTEN``, on top of ``MM_ROUTER_CONFIG`` when set (its
+    authentication, access control and TLS sections; listen and lease come from the
+    settings)."""
+    base = None
+    if settings.config is not None:
+        try:
+            base = zenoh.Config.from_file(str(settings.config))
+        except zenoh.ZError as exc:
+            raise BusError(
+                f"MM_ROUTER_CONFIG={settings.config} is not a valid Zenoh config: {exc}"
+            ) from None
+    conf = _base_config("router", settings.lease_ms, base)
     conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("listen/exit_on_failure", "true")
     return conf
@@ -83,10 +102,16 @@ def open_session(settings: BusSettings | None = None) -> zenoh.Session:
     try:
         return zenoh.open(client_config(settings))
     except zenoh.ZError as exc:
+        as_user = f" as MM_BUS_USERNAME={settings.username}" if settings.username else ""
+        hint = (
+            "wrong MM_BUS_USERNAME / MM_BUS_PASSWORD?"
+            if settings.username
+            else "a secured router needs MM_BUS_USERNAME / MM_BUS_PASSWORD"
+        )
         raise BusError(
-            f"cannot reach the Zenoh router at MM_BUS_CONNECT={','.join(settings.connect)} "
-            f"within {settings.connect_timeout_ms} ms (is `manifolds router` running?): "
-            f"{str(exc).split(' at ')[0]}"
+            f"cannot reach the Zenoh router at MM_BUS_CONNECT={','.join(settings.connect)}"
+            f"{as_user} within {settings.connect_timeout_ms} ms (is `manifolds router` "
+            f"running? {hint}): {str(exc).split(' at ')[0]}"
         ) from None
 
 
@@ -102,8 +127,9 @@ def open_router(settings: RouterSettings | None = None) -> zenoh.Session:
     """A Zenoh session in router mode listening on ``MM_ROUTER_LISTEN``."""
     settings = settings or RouterSettings()
     _init_zenoh_log()
+    conf = router_config(settings)
     try:
-        return zenoh.open(router_config(settings))
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         raise BusError(
             f"cannot listen on MM_ROUTER_LISTEN={','.join(settings.listen)} "
@@ -194,11 +220,24 @@ def json_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 def query(
-    session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 10.0
+    session: zenoh.Session,
+    key: str,
+    payload: bytes | None = None,
+    timeout_s: float = 10.0,
+    attachment: bytes | None = None,
 ) -> bytes:
     """One request/reply; raises BusError with the replier's error or on silence."""
-    replies = list(session.get(key, payload=payload, timeout=timeout_s))
+    t0 = time.monotonic()
+    replies = list(session.get(key, payload=payload, timeout=timeout_s, attachment=attachment))
     if not replies:
+        waited = time.monotonic() - t0
+        if waited < timeout_s / 2:
+            # Empty at once: no queryable matches, or a secured router dropped a query its
+            # sender may not make (the two look alike to the client).
+            raise BusError(
+                f"nobody answers {key} (no reply after {waited:.1f} s): is the service "
+                "running? On a secured bus: may MM_BUS_USERNAME ask it?"
+            )
         raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
     reply = replies[0]
     if reply.ok is not None:
@@ -318,6 +357,10 @@ def query_payload(query: zenoh.Query) -> bytes | None:
     return query.payload.to_bytes() if query.payload is not None else None
 
 
+def query_attachment(query: zenoh.Query) -> bytes | None:
+    return query.attachment.to_bytes() if query.attachment is not None else None
+
+
 R = TypeVar("R", bound=Request)
 
 
@@ -343,24 +386,30 @@ def accept(
 def serve(
     queryable: Any,
     handler: Callable[[bytes | None], bytes],
-    encoding: str,
+    encoding: str | Callable[[bytes], str],
     name: str,
     on_exit: Callable[[], None] | None = None,
+    with_attachment: bool = False,
 ) -> threading.Thread:
     """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
-    the session closes: ``handler(payload) -> reply bytes``.
+    the session closes: ``handler(payload) -> reply bytes``
+    (``handler(payload, attachment)`` with ``with_attachment``).
 
     A refusal is an error reply, never a dead loop: an :class:`~shared.errors.InputError`
     (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
     says what failed, and an unexpected exception is logged with its traceback and
-    answered with its type. ``on_exit`` runs in the thread when it ends (e.g. to close
+    answered with its type. ``encoding`` may be a function of the reply bytes (a
+    queryable that answers JSON or a binary frame). ``on_exit`` runs in the thread when it ends (e.g. to close
     a GL context the thread owns).
     """
 
     def answer(query: zenoh.Query) -> None:
         with query:
             try:
-                reply = handler(query_payload(query))
+                if with_attachment:
+                    reply = handler(query_payload(query), query_attachment(query))  # type: ignore[call-arg]
+                else:
+                    reply = handler(query_payload(query))
             except InputError as exc:
                 log.warning("%s request refused: %s", name, exc)
                 reply_error(query, str(exc), exc.field)
@@ -371,7 +420,8 @@ def serve(
                 log.exception("%s request failed", name)
                 reply_error(query, f"{type(exc).__name__}: {exc}")
             else:
-                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(encoding))
+                enc = encoding(reply) if callable(encoding) else encoding
+                query.reply(query.key_expr, reply, encoding=zenoh.Encoding(enc))
 
     def loop() -> None:
         try:

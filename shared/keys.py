@@ -65,7 +65,7 @@ def physics(hand: str, op: str) -> str:
     return f"{ROOT}/physics/{_chunk(hand, 'hand')}/{op}"
 
 
-PHYSICS_OPS = frozenset({"reset", "info", "render", "step", "events"})
+PHYSICS_OPS = frozenset({"reset", "info", "render", "step", "events", "lease"})
 
 
 def physics_any(op: str) -> str:
@@ -90,6 +90,10 @@ def physics_render(hand: str = DEFAULT_HAND) -> str:
 
 def physics_step(hand: str = DEFAULT_HAND) -> str:
     return physics(hand, "step")
+
+
+def physics_lease(hand: str = DEFAULT_HAND) -> str:
+    return physics(hand, "lease")
 
 
 def physics_events(hand: str = DEFAULT_HAND) -> str:
@@ -258,6 +262,20 @@ def ros2_entity_token(
 def ros2_liveliness_all(domain_id: int) -> str:
     """Every ROS 2 entity of a domain: ``@ros2_lv/<domain>/**``."""
     return f"{ROS2_LIVELINESS_ROOT}/{_domain(domain_id)}/**"
+
+
+# --- wildcards over every hand / instance (access-control rules, shared/bus_access.py) -----
+ROOT_ALL = f"{ROOT}/**"
+HAND_TARGET_ALL = f"{ROOT}/hand/*/target"
+HAND_STATE_ALL = f"{ROOT}/hand/*/state"
+CONTROLLER_TURN_ALL = f"{ROOT}/controller/*/turn"
+PROBE_IN_ALL = f"{ROOT}/probe/*/in"
+PROBE_OUT_ALL = f"{ROOT}/probe/*/out"
+
+
+def ros2_data_all(domain_id: int) -> str:
+    """Every ROS 2 topic and service of a domain: ``<domain>/**``."""
+    return f"{_domain(domain_id)}/**"
 
 
 def documented_examples() -> list[str]:

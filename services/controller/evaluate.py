@@ -147,8 +147,18 @@ class DoorWorker:
 def door_worker(
     session: Any, hand: str, policies: dict[str, door_methods.Policy]
 ) -> Iterator[DoorWorker]:
-    """The one place the evaluation opens a physics hand (a lease per hand goes here)."""
-    yield DoorWorker(hand, PhysicsClient(session, hand), copy.deepcopy(policies))
+    """The one place the evaluation opens a physics hand: it holds the hand's lockstep
+    lease while it works (others get "hand busy"); a hand another client holds is not
+    used (:class:`WorkerLost`: its trials go to the other workers)."""
+    physics = PhysicsClient(session, hand)
+    try:
+        physics.acquire("evaluate", lockstep=True)
+    except BusError as exc:
+        raise WorkerLost(f"physics {hand}: {exc}") from exc
+    try:
+        yield DoorWorker(hand, physics, copy.deepcopy(policies))
+    finally:
+        physics.release()
 
 
 def run_door_trial(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
