@@ -92,7 +92,11 @@ def test_compose_services_log_in_as_themselves():
         user = {"physics-worker": "physics"}.get(name, name)
         assert service["environment"]["MM_BUS_USERNAME"] == user
         assert service["environment"]["MM_BUS_PASSWORD_FILE"] == "/run/secrets/bus_password"
-        assert service["secrets"] == [{"source": f"bus_password_{user}", "target": "bus_password"}]
+        bus_secrets = [s for s in service["secrets"] if s["source"].startswith("bus_")]
+        assert bus_secrets == [{"source": f"bus_password_{user}", "target": "bus_password"}]
+        # besides: the store's write token, for the store and the one service that uploads
+        others = [s["source"] for s in service["secrets"] if s not in bus_secrets]
+        assert others == (["store_token"] if name in ("store", "trainer") else [])
     router = config["services"]["router"]
     assert "/etc/zenoh/router.json5" in router["command"]
     # the REST plugin bypasses access control: loopback of the router's container only
