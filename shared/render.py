@@ -15,6 +15,7 @@ Example:
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 from collections.abc import Iterable, Sequence
@@ -118,9 +119,22 @@ def render_postures(
     q = np.asarray(postures, dtype=np.float64)
     if q.ndim == 1:
         q = q[None, :]
-    scene = sc.build_scene(sc.SceneParams(cap_radius_cm=cap_radius_cm))
+    scene = _scene(float(cap_radius_cm))
+    data = mujoco.MjData(scene.model)
     with SceneRenderer(scene, size) as renderer:
-        return [renderer.render_posture(row, camera) for row in q]
+        frames = []
+        for row in q:
+            sc.set_posture(scene, data, row)
+            mujoco.mj_forward(scene.model, data)
+            frames.append(renderer.render(data, camera))
+        return frames
+
+
+@functools.lru_cache(maxsize=4)
+def _scene(cap_radius_cm: float) -> sc.Scene:
+    """The compiled scene of a cap radius, built once per process (seconds on a busy
+    machine; the model is only read when drawing, the posture lives in the MjData)."""
+    return sc.build_scene(sc.SceneParams(cap_radius_cm=cap_radius_cm))
 
 
 def to_png(frame: np.ndarray) -> bytes:

@@ -1,6 +1,14 @@
-"""The demo's stages, in order, each with a progress bar and a timing.
+"""The demo's stages, each with a progress bar and a timing.
 
-services -> record -> train -> baseline -> playback -> turn -> figures -> report
+services -> record -> train -> baseline -> turn -> figures -> shutdown -> report, with
+two stages beside them (in threads, on physics of their own):
+
+* ``door`` from when the services are up (its lockstep door physics workers, its
+  own trainer and evaluator commands, at a lower CPU priority: nothing of the cap
+  task waits for it, and lockstep results do not depend on timing), joined before
+  the shutdown;
+* ``playback`` beside ``turn``: the open-loop playbacks step the lockstep ``rec``
+  physics, the turns the real-time ``rh`` physics and the controller.
 
 Everything the run produces lives under ``<out>``: the report (``README.md``,
 ``index.html``, ``figures/``) and, under ``<out>/data/``, the working data that a
@@ -35,7 +43,7 @@ import numpy as np
 
 from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
-from services.demo.system import REC_HAND, TURN_HAND, DemoSystem
+from services.demo.system import DOOR_NICE, REC_HAND, TURN_HAND, DemoSystem
 from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
@@ -153,21 +161,24 @@ class Pipeline:
             )
             with p.stage("services") as s:
                 self.stage_services(s)
+            door = None
+            if DOOR_TASK in self.cfg.tasks:
+                door = self._beside("door", self.stage_door)
             with p.stage("record") as s:
                 self.stage_record(s)
             with p.stage("train") as s:
                 self.stage_train(s)
             with p.stage("baseline") as s:
                 self.stage_baseline(s)
-            with p.stage("playback") as s:
-                self.stage_playback(s)
+            playback = self._beside("playback", self.stage_playback)
             with p.stage("turn") as s:
                 self.stage_turn(s)
+            self._join(playback)
             with p.stage("figures") as s:
                 self.stage_figures(s)
-            if DOOR_TASK in self.cfg.tasks:
-                with p.stage("door") as s:
-                    self.stage_door(s)
+            if door is not None:
+                p.line("waiting for the door stage")
+                self._join(door)
             with p.stage("shutdown") as s:
                 self.shutdown(s)
             with p.stage("report") as s:
@@ -185,6 +196,7 @@ class Pipeline:
             p.line(f"error: {exc}")
             code = 1
         finally:
+            self.stop.set()  # a stage still running beside stops waiting
             if self.system is not None:
                 self.system.stop()
             signal.signal(signal.SIGTERM, previous)
@@ -200,6 +212,30 @@ class Pipeline:
     def _check(self) -> None:
         if self.system is not None:
             self.system.check()
+
+    def _beside(self, name: str, fn) -> tuple[threading.Thread, list]:
+        """Run stage ``name`` (``fn(stage)``) in a thread beside the next ones."""
+        error: list[BaseException] = []
+
+        def body() -> None:
+            try:
+                with self.progress.background(name) as s:
+                    fn(s)
+            except BaseException as exc:  # noqa: BLE001 - raised again by _join
+                error.append(exc)
+
+        thread = threading.Thread(target=body, daemon=True, name=f"demo-{name}")
+        thread.start()
+        return thread, error
+
+    def _join(self, beside: tuple[threading.Thread, list]) -> None:
+        """Wait for a stage run beside (a dead child ends the wait); raise its error."""
+        thread, error = beside
+        while thread.is_alive():
+            thread.join(0.2)
+            self._check()
+        if error:
+            raise DemoError(f"{thread.name.removeprefix('demo-')}: {error[0]}") from error[0]
 
     # --- services ---------------------------------------------------------------------------
     def stage_services(self, s: Stage) -> None:
@@ -650,10 +686,13 @@ class Pipeline:
         fig_dir = self.out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)
         steps = 4
-        s.update(0, steps, "door physics (lockstep)")
-        system.start(system.door_children(), cfg.timeout_s, self.stop)
+        children = system.door_children()
+        s.update(0, steps, f"{len(children)} door physics workers (lockstep)")
+        system.start(children, cfg.timeout_s, self.stop)
         s.update(1, steps, "training the door manifold: 25 human demonstrations, 100 practice")
-        trained, human = json.loads(system.run_cli("train", "--task", DOOR_TASK, "--json"))
+        trained, human = json.loads(
+            system.run_cli("train", "--task", DOOR_TASK, "--json", nice=DOOR_NICE)
+        )
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
             f"{trained['metrics']['lodo_rms_deg']:.2f} deg (ProMP "
@@ -664,7 +703,7 @@ class Pipeline:
         report = json.loads(system.run_cli(
             "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
             "--seed", str(cfg.door_seed), "--json", "--plot", str(plot),
-            "--trajectories", str(self.data / "door-trajectories"),
+            "--trajectories", str(self.data / "door-trajectories"), nice=DOOR_NICE,
         ))  # fmt: skip
         s.update(3, steps, "MP4 of a success and a failure of the manifold")
         videos = {}
@@ -696,9 +735,12 @@ class Pipeline:
     def _write_report(self) -> None:
         from services.demo import report
 
+        order = {name: i for i, name in enumerate(STAGES)}
         self.results["timings"] = [
-            {"stage": t.stage, "seconds": t.seconds, "note": t.note} for t in self.progress.timings
-        ]
+            {"stage": t.stage, "seconds": t.seconds, "note": t.note, "start_s": t.start_s,
+             "beside": t.background}
+            for t in sorted(self.progress.timings, key=lambda t: order.get(t.stage, len(order)))
+        ]  # fmt: skip
         (self.out / "results.json").write_text(
             json.dumps(self.results, indent=1, default=_json_default)
         )

@@ -3,6 +3,9 @@
 No dependency: on a terminal the bar is redrawn in place (``\\r``) a few times a
 second, elsewhere (CI logs, tests) a line is printed when the message changes,
 at most every ``min_interval_s`` otherwise, and at the end of every stage.
+
+A stage run beside the others (:meth:`Progress.background`) has no bar: what it does
+is printed as a line when it changes, and its timing says when it started.
 """
 
 from __future__ import annotations
@@ -22,11 +25,14 @@ class Timing:
     seconds: float
     note: str = ""
     ok: bool = True
+    start_s: float = 0.0  # since the run started
+    background: bool = False  # ran beside the other stages
 
 
 class Stage:
-    def __init__(self, progress: Progress, index: int, name: str) -> None:
+    def __init__(self, progress: Progress, index: int, name: str, background: bool = False) -> None:
         self.progress = progress
+        self.background = background
         self.index = index
         self.name = name
         self.t0 = time.monotonic()
@@ -34,6 +40,7 @@ class Stage:
         self.total = 1.0
         self.message = ""
         self.note = ""
+        self.printed = ""  # a background stage's last printed message
 
     @property
     def elapsed(self) -> float:
@@ -111,6 +118,11 @@ class Progress:
 
     def draw(self, stage: Stage, tick: bool = False) -> None:
         with self.lock:
+            if stage.background:
+                if stage.message != stage.printed:
+                    stage.printed = stage.message
+                    self.line(stage.line())
+                return
             if stage is not self.current:
                 return
             text = stage.line()
@@ -129,22 +141,28 @@ class Progress:
     def stage(self, name: str) -> _StageContext:
         return _StageContext(self, name)
 
+    def background(self, name: str) -> _StageContext:
+        """A stage that runs in another thread beside the current ones (no bar)."""
+        return _StageContext(self, name, background=True)
+
     def close(self) -> None:
         self._stop.set()
 
 
 class _StageContext:
-    def __init__(self, progress: Progress, name: str) -> None:
+    def __init__(self, progress: Progress, name: str, background: bool = False) -> None:
         self.progress = progress
         self.name = name
+        self.background = background
 
     def __enter__(self) -> Stage:
         p = self.progress
         index = p.stages.index(self.name) + 1 if self.name in p.stages else len(p.timings) + 1
-        stage = Stage(p, index, self.name)
-        with p.lock:
-            p.current = stage
-            p._last_msg = ""
+        stage = Stage(p, index, self.name, self.background)
+        if not self.background:
+            with p.lock:
+                p.current = stage
+                p._last_msg = ""
         stage.update(0, 1, "starting")
         self.stage = stage
         return stage
@@ -159,10 +177,11 @@ class _StageContext:
         else:
             s.note = f"FAILED: {exc}" if exc is not None else "FAILED"
         with p.lock:
-            p.current = None
             final = s.line(final=True)
-            if p.tty:
-                p._write("\r\x1b[2K" + final + "\n")
+            if s.background:
+                p.line(final)
             else:
-                p._write(final + "\n")
-            p.timings.append(Timing(s.name, s.elapsed, s.note, ok))
+                p.current = None
+                p._write(("\r\x1b[2K" if p.tty else "") + final + "\n")
+            start = s.t0 - p.t0
+            p.timings.append(Timing(s.name, s.elapsed, s.note, ok, start, s.background))

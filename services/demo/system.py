@@ -6,10 +6,15 @@ Nothing is shared with a system that may already run on the machine: every child
 the demo's store; the caller's other ``MM_*`` variables are not passed on (the demo runs
 the embedded defaults). Each child's output goes to ``<out>/data/logs/<name>.log``.
 
-Two physics instances run: ``rec`` (lockstep clock, hand ``rec``) for the datasource and
+Physics instances: ``rec`` (lockstep clock, hand ``rec``) for the datasource and
 the open-loop playback, and ``main`` (real-time clock at ``MM_PHYSICS_SPEED``, hand
 ``rh``) for the controller; the real-time one is started only when the turns need it,
-so it does not compete with the recording and training for the two cores.
+so it does not compete with the recording and training for the two cores. The door
+task has its own lockstep physics workers (hands ``door``, ``door1``, ...: the door
+evaluation's trial pool hands its episodes to whichever is free). The door's processes
+(its physics and its ``manifolds`` commands) run at a lower CPU priority
+(``DOOR_NICE``): they are lockstep, so their results do not depend on timing, while
+the real-time turns that may run beside them do.
 """
 
 from __future__ import annotations
@@ -31,6 +36,10 @@ log = logging.getLogger("mm.demo")
 REC_HAND = "rec"
 TURN_HAND = "rh"
 DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses by default
+#: the door's lockstep physics workers: two let the evaluator's round trips overlap
+DOOR_WORKERS = 2
+#: niceness of the door's processes, beside the real-time turns (see the module doc)
+DOOR_NICE = 10
 
 
 class ChildError(UnavailableError):
@@ -83,6 +92,8 @@ class DemoSystem:
         self.supervisor = Supervisor(env, logger=log)
         self._files: dict[str, object] = {}
         self._lock = threading.Lock()
+        self._commands: set[subprocess.Popen] = set()  # running `manifolds` commands
+        self._stopping = False
         self.session = None
 
     # --- children --------------------------------------------------------------------
@@ -95,10 +106,12 @@ class DemoSystem:
             f.write(line + "\n")
 
     def _child(self, name: str, module: str, service: str | None, instance: str = "main",
-               **env: str) -> Child:  # fmt: skip
+               nice: int = 0, **env: str) -> Child:  # fmt: skip
+        argv = [sys.executable, "-m", module]
+        if nice:
+            argv = ["nice", "-n", str(nice), *argv]  # nice execs: the same process id
         return Child(
-            name, [sys.executable, "-m", module], service=service, instance=instance,
-            env=env or None, sink=self._sink,
+            name, argv, service=service, instance=instance, env=env or None, sink=self._sink,
         )  # fmt: skip
 
     def core_children(self) -> list[Child]:
@@ -123,27 +136,49 @@ class DemoSystem:
             self._child("controller", "services.controller", "controller"),
         ]  # fmt: skip
 
-    def door_children(self) -> list[Child]:
-        """Physics of the door-opening task, lockstep (the evaluation's episodes)."""
+    def door_children(self, workers: int = DOOR_WORKERS) -> list[Child]:
+        """Lockstep physics workers of the door-opening task (the evaluation's episodes)."""
+        hands = [DOOR_HAND] + [f"{DOOR_HAND}{i}" for i in range(1, workers)]
         return [
             self._child(
-                "physics-door", "services.physics", "physics", DOOR_HAND,
-                MM_PHYSICS_HAND=DOOR_HAND, MM_PHYSICS_TASK=DOOR_TASK, MM_PHYSICS_CLOCK="lockstep",
-                MM_BUS_INSTANCE=DOOR_HAND,
-            ),
+                f"physics-{hand}", "services.physics", "physics", hand, nice=DOOR_NICE,
+                MM_PHYSICS_HAND=hand, MM_PHYSICS_TASK=DOOR_TASK, MM_PHYSICS_CLOCK="lockstep",
+                MM_BUS_INSTANCE=hand,
+            )
+            for hand in hands
         ]  # fmt: skip
 
-    def run_cli(self, *args: str, timeout_s: float = 1800.0) -> str:
-        """``manifolds <args>`` against this system; its stdout (ChildError if it fails)."""
-        res = subprocess.run(
-            [sys.executable, "-m", "services.cli", *args],
-            env=self.env, capture_output=True, text=True, timeout=timeout_s,
-        )  # fmt: skip
-        (self.log_dir / f"manifolds-{args[0]}.log").write_text(res.stderr)
-        if res.returncode != 0:
-            raise ChildError(f"manifolds {' '.join(args)} failed ({res.returncode}):\n"
-                             f"{res.stderr[-2000:]}")  # fmt: skip
-        return res.stdout
+    def run_cli(self, *args: str, timeout_s: float = 1800.0, nice: int = 0) -> str:
+        """``manifolds <args>`` against this system; its stdout (ChildError if it fails).
+
+        Thread-safe; :meth:`stop` terminates the commands still running."""
+        argv = [sys.executable, "-m", "services.cli", *args]
+        if nice:
+            argv = ["nice", "-n", str(nice), *argv]
+        with self._lock:
+            if self._stopping:
+                raise ChildError(f"manifolds {args[0]}: the demo system is stopping")
+            proc = subprocess.Popen(
+                argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL, text=True,
+            )  # fmt: skip
+            self._commands.add(proc)
+        try:
+            stdout, stderr = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+            raise ChildError(
+                f"manifolds {' '.join(args)}: no result in {timeout_s:.0f} s"
+            ) from None
+        finally:
+            with self._lock:
+                self._commands.discard(proc)
+        (self.log_dir / f"manifolds-{args[0]}.log").write_text(stderr)
+        if proc.returncode != 0:
+            raise ChildError(f"manifolds {' '.join(args)} failed ({proc.returncode}):\n"
+                             f"{stderr[-2000:]}")  # fmt: skip
+        return stdout
 
     def start_router(self, timeout_s: float, stop: threading.Event) -> None:
         (self.log_dir / "router.log").unlink(missing_ok=True)
@@ -184,6 +219,16 @@ class DemoSystem:
         return [c.name for c in self.supervisor.started if c.alive()]
 
     def stop(self) -> None:
+        with self._lock:
+            self._stopping = True
+            commands = list(self._commands)
+        for proc in commands:  # before the router goes: they would wait for it
+            proc.terminate()
+        for proc in commands:
+            try:
+                proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
         if self.session is not None:
             try:
                 self.session.close()
