@@ -687,12 +687,14 @@ class Pipeline:
         fig_dir.mkdir(parents=True, exist_ok=True)
         steps = 4
         children = system.door_children()
-        s.update(0, steps, f"{len(children)} door physics workers (lockstep)")
-        system.start(children, cfg.timeout_s, self.stop)
-        s.update(1, steps, "training the door manifold: 25 human demonstrations, 100 practice")
+        # The workers start while the manifold trains (the training needs only the store).
+        system.launch(children)
+        s.update(0, steps, "training the door manifold: 25 human demonstrations, 100 practice")
         trained, human = json.loads(
             system.run_cli("train", "--task", DOOR_TASK, "--json", nice=DOOR_NICE)
         )
+        s.update(1, steps, f"{len(children)} door physics workers (lockstep)")
+        system.wait_alive(children, cfg.timeout_s, self.stop)
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
             f"{trained['metrics']['lodo_rms_deg']:.2f} deg (ProMP "

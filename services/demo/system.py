@@ -39,7 +39,7 @@ DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses 
 #: the door's lockstep physics workers: two let the evaluator's round trips overlap
 DOOR_WORKERS = 2
 #: niceness of the door's processes, beside the real-time turns (see the module doc)
-DOOR_NICE = 10
+DOOR_NICE = 5
 
 
 class ChildError(UnavailableError):
@@ -195,9 +195,18 @@ class DemoSystem:
     def start(self, children: list[Child], timeout_s: float, stop: threading.Event,
               on_alive=None) -> None:  # fmt: skip
         """Start ``children`` together, then wait until each has its liveliness token."""
+        self.launch(children)
+        self.wait_alive(children, timeout_s, stop, on_alive)
+
+    def launch(self, children: list[Child]) -> None:
+        """Start ``children`` without waiting for them (:meth:`wait_alive` does)."""
         for child in children:
             (self.log_dir / f"{child.name}.log").unlink(missing_ok=True)
             self.supervisor.start(child)
+
+    def wait_alive(self, children: list[Child], timeout_s: float, stop: threading.Event,
+                   on_alive=None) -> None:  # fmt: skip
+        """Wait until each of ``children`` has its liveliness token (ChildError if not)."""
         for i, child in enumerate(children):
             if not self.supervisor.wait_alive(self.session, child, timeout_s, stop):
                 raise ChildError(
