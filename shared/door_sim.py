@@ -215,11 +215,17 @@ def render_replay(
     camera: str | None = None,
     size: tuple[int, int] = (480, 360),
     every: int = 2,
+    shadows: bool = False,
 ) -> list[np.ndarray]:
     """Frames of a recorded episode: every ``every``-th row of ``qpos`` (steps, 30) drawn
-    with the door at ``door_pos`` (kinematics only)."""
+    with the door at ``door_pos`` (kinematics only).
+
+    Shadows are off by default: with the software GL of a headless machine a 480 x 360
+    frame takes ~5x longer with them (0.7-1.0 s against 0.13-0.17 s on a loaded 2-core
+    machine), and the hand, the handle and the door's swing show as well without."""
     sim = DoorSim(DoorResetRequest(door_pos=[float(v) for v in door_pos]))
     renderer = sim.make_renderer(size)
+    renderer.set_shadows(shadows)
     try:
         frames = []
         for row in np.asarray(qpos)[::every]:

@@ -110,11 +110,14 @@ def render_postures(
     cap_radius_cm: float = 1.5,
     camera: str = "closeup",
     size: tuple[int, int] = (320, 240),
+    shadows: bool = False,
 ) -> list[np.ndarray]:
     """Draw each (24,) posture of ``postures`` (n, 24) with a cap of the given radius.
 
     This is what the paper's Fig. 4 shows (a posture grid drawn with one
     reference cap, r = 1.5 cm). Returns a list of RGB arrays (height, width, 3).
+    Shadows are off by default: several times faster with a headless machine's
+    software GL, and a posture thumbnail is as clear without them.
     """
     q = np.asarray(postures, dtype=np.float64)
     if q.ndim == 1:
@@ -122,6 +125,7 @@ def render_postures(
     scene = _scene(float(cap_radius_cm))
     data = mujoco.MjData(scene.model)
     with SceneRenderer(scene, size) as renderer:
+        renderer.set_shadows(shadows)
         frames = []
         for row in q:
             sc.set_posture(scene, data, row)

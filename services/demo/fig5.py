@@ -110,9 +110,7 @@ def _render(frames_q: np.ndarray, caps: np.ndarray, radius_cm: float, size=(240,
         renderer = SceneRenderer(scene, size)
         # No shadows and reflections: 4-5x faster with the software GL of a headless
         # 2-core machine, and the hand and the cap's stripe stay as clear.
-        flags = renderer._renderer.scene.flags
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        renderer.set_shadows(False)
         _SCENES[key] = (scene, mujoco.MjData(scene.model), renderer)
     scene, data, renderer = _SCENES[key]
     out = []

@@ -320,7 +320,9 @@ class Pipeline:
                 )  # fmt: skip
                 raw = query(
                     self.system.session, keys.DATASOURCE_RECORD, request.encode(),
-                    timeout_s=60.0 + 10.0 * total,
+                    # A deadline for a lost datasource only (it has its own per-step
+                    # timeout): loose, as the door stage may record beside on a busy machine.
+                    timeout_s=120.0 + 30.0 * total,
                 )  # fmt: skip
             finally:
                 sub.undeclare()
