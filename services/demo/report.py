@@ -164,7 +164,12 @@ def success_table(results: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def timings_table(results: dict) -> tuple[list[str], list[list[str]]]:
-    rows = [[t["stage"], f"{t['seconds']:.1f}", t.get("note", "")] for t in results["timings"]]
+    def note(t: dict) -> str:
+        # a stage run beside the others (services/demo/pipeline.py) overlaps their times
+        beside = f"beside, from {t.get('start_s', 0):.0f} s; " if t.get("beside") else ""
+        return beside + t.get("note", "")
+
+    rows = [[t["stage"], f"{t['seconds']:.1f}", note(t)] for t in results["timings"]]
     rows.append(["**total (wall)**", f"**{results.get('wall_time_s', 0):.1f}**", ""])
     return ["stage", "seconds", "what happened"], rows
 
