@@ -559,6 +559,7 @@ class Pipeline:
             return tel is None or Path(tel).exists()
 
         todo = [j for j in jobs if not valid(cache.get(keys_[j]))]
+        children = []
         if todo:
             children = self.system.turn_children()
             s.update(0, len(jobs) + 1, f"starting physics ({cfg.physics_speed:g}x) and controller")
@@ -597,6 +598,8 @@ class Pipeline:
                 failures += 1
             turns[m].append(hit)
         self.results["turns"] = {"cycles": cfg.cycles, "methods": turns}
+        # Their work is done; the door stage may still run beside and can use the CPU.
+        self.system.stop_children(children)
         reused = len(jobs) - len(todo)
         s.note = f"{len(jobs)} turns ({reused} reused), {len(jobs) - failures} turned every cycle"
 

@@ -216,6 +216,20 @@ class DemoSystem:
             if on_alive is not None:
                 on_alive(i + 1, child)
 
+    def stop_children(self, children: list[Child], grace_s: float = 5.0) -> None:
+        """Stop some children early (not reported as died): the real-time physics steps,
+        and costs CPU, even when nobody uses it."""
+        running = [c for c in children if c.alive()]
+        for child in running:
+            child.reported_exit = True
+            child.proc.terminate()
+        for child in running:
+            try:
+                child.proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+
     def check(self) -> None:
         """Raise if a child died."""
         for child in self.supervisor.newly_dead():
