@@ -38,6 +38,7 @@ TURN_HAND = "rh"
 DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses by default
 #: the door's lockstep physics workers: two let the evaluator's round trips overlap
 DOOR_WORKERS = 2
+LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
 #: niceness of the door's processes, beside the real-time turns (see the module doc)
 DOOR_NICE = 5
 
@@ -87,6 +88,11 @@ class DemoSystem:
             MM_STORE_DATA_DIR=str(self.data_dir / "store"),
             MM_DATA_DIR=str(self.data_dir),  # where the bus's `out` / `dataset` names live
             MM_CONTROLLER_TELEMETRY_DIR=str(self.telemetry_dir),
+            # The demo's bus is private and its children are watched as processes: a long
+            # link lease keeps a saturated 2-core machine (the door stage runs beside the
+            # cap stages) from dropping links and the replies under way on them.
+            MM_BUS_LEASE_MS=str(LEASE_MS),
+            MM_ROUTER_LEASE_MS=str(LEASE_MS),
         )
         self.env = env
         self.supervisor = Supervisor(env, logger=log)
@@ -190,7 +196,7 @@ class DemoSystem:
         from shared.bus import open_session
         from shared.settings import BusSettings
 
-        self.session = open_session(BusSettings(connect=[self.endpoint]))
+        self.session = open_session(BusSettings(connect=[self.endpoint], lease_ms=LEASE_MS))
 
     def start(self, children: list[Child], timeout_s: float, stop: threading.Event,
               on_alive=None) -> None:  # fmt: skip
