@@ -235,6 +235,14 @@ class DemoSystem:
             except subprocess.TimeoutExpired:
                 child.proc.kill()
                 child.proc.wait()
+        # Their log pumps end at the pipes' EOF; then the pipes are closed (no fd left).
+        pumps = {f"log-{c.name}" for c in running}
+        for thread in threading.enumerate():
+            if thread.name in pumps:
+                thread.join(grace_s)
+        for child in running:
+            if child.proc.stdout is not None:
+                child.proc.stdout.close()
 
     def check(self) -> None:
         """Raise if a child died."""
