@@ -93,6 +93,8 @@ class DemoSystem:
             # cap stages) from dropping links and the replies under way on them.
             MM_BUS_LEASE_MS=str(LEASE_MS),
             MM_ROUTER_LEASE_MS=str(LEASE_MS),
+            # A physics that died is seen by its process; a busy one only answers late.
+            MM_DATASOURCE_STEP_TIMEOUT_S="180",
         )
         self.env = env
         self.supervisor = Supervisor(env, logger=log)
