@@ -12,6 +12,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -31,6 +32,7 @@ from shared.messages import (
     Request,
     RequestError,
 )
+from shared.messages.core import MAX_MESSAGE_BYTES, check_size
 from shared.settings import BusSettings, RouterSettings, fail
 
 log = logging.getLogger("mm.bus")
@@ -197,9 +199,10 @@ def query(
     session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 10.0
 ) -> bytes:
     """One request/reply; raises BusError with the replier's error or on silence."""
+    t0 = time.monotonic()
     replies = list(session.get(key, payload=payload, timeout=timeout_s))
     if not replies:
-        raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
+        raise BusError(_silence(key, timeout_s, time.monotonic() - t0))
     reply = replies[0]
     if reply.ok is not None:
         return reply.ok.payload.to_bytes()
@@ -212,20 +215,41 @@ def query(
     raise BusError(f"{key} refused the request: {detail}")
 
 
+def _silence(key: str, timeout_s: float, elapsed_s: float) -> str:
+    """What an empty reply list means: the timeout, or (well before it) a query that
+    ended unanswered, which is a lost router connection or a replier that went away."""
+    if elapsed_s >= 0.9 * timeout_s:
+        return f"no reply from {key} within {timeout_s:.1f} s (is the service running?)"
+    return (
+        f"the query to {key} ended after {elapsed_s:.1f} s without a reply (of the "
+        f"{timeout_s:.1f} s allowed): nothing answers it, or the connection to the router "
+        f"or the service was lost while it ran"
+    )
+
+
 # --- counting bad input ------------------------------------------------------------
 class DropCounter:
-    """Counts rejected messages by reason; logs the first few of each and then every 100th."""
+    """Counts rejected messages by reason; logs the first few of each place, then at most
+    one line per place every ``interval_s`` (with the count), so a flood of bad input
+    cannot flood the log."""
 
-    def __init__(self, logger: logging.Logger) -> None:
+    def __init__(self, logger: logging.Logger, first: int = 5, interval_s: float = 10.0) -> None:
         self._log = logger
         self._lock = threading.Lock()
+        self._first = first
+        self._interval_s = interval_s
+        self._logged_at: dict[str, float] = {}
         self.counts: Counter[str] = Counter()
 
     def drop(self, where: str, reason: str) -> None:
+        now = time.monotonic()
         with self._lock:
             self.counts[where] += 1
             n = self.counts[where]
-        if n <= 5 or n % 100 == 0:
+            due = n <= self._first or now - self._logged_at.get(where, -1e9) >= self._interval_s
+            if due:
+                self._logged_at[where] = now
+        if due:
             self._log.warning("dropped message on %s (%d so far): %s", where, n, reason)
 
     @property
@@ -236,6 +260,8 @@ class DropCounter:
 def decode_or_drop(
     decode: Callable[[bytes], Any], payload: bytes, where: str, counter: DropCounter
 ) -> Any | None:
+    """``decode(payload)``, or None after counting the drop: whatever the payload does to
+    the decoder (a MessageError, or anything else it raises) is a drop, never a crash."""
     try:
         return decode(payload)
     except MessageError as exc:
@@ -243,6 +269,33 @@ def decode_or_drop(
     except Exception as exc:  # noqa: BLE001 - a bad payload must never kill a service
         counter.drop(where, f"{type(exc).__name__}: {exc}")
     return None
+
+
+def sample_bytes(sample: Any, max_bytes: int = MAX_MESSAGE_BYTES) -> bytes:
+    """A sample's payload, or a MessageError for one larger than ``max_bytes`` (checked
+    on Zenoh's buffer, before it is copied)."""
+    check_size(len(sample.payload), max_bytes, str(sample.key_expr))
+    return sample.payload.to_bytes()
+
+
+def decode_sample(
+    sample: Any,
+    decode: Callable[[bytes], Any],
+    counter: DropCounter,
+    max_bytes: int = MAX_MESSAGE_BYTES,
+    where: str | None = None,
+) -> Any | None:
+    """The one path from a received sample to a message, for every subscriber: the size
+    is checked on Zenoh's buffer before it is copied or parsed, then ``decode`` runs
+    under :func:`decode_or_drop`. None (counted, logged at a bounded rate) for anything
+    malformed."""
+    where = where or str(sample.key_expr)
+    try:
+        payload = sample_bytes(sample, max_bytes)
+    except MessageError as exc:
+        counter.drop(where, str(exc))
+        return None
+    return decode_or_drop(decode, payload, where, counter)
 
 
 # --- receiving -------------------------------------------------------------------------------
@@ -314,8 +367,13 @@ class Latest:
             self._item, self._has = None, False
 
 
-def query_payload(query: zenoh.Query) -> bytes | None:
-    return query.payload.to_bytes() if query.payload is not None else None
+def query_payload(query: zenoh.Query, max_bytes: int = MAX_MESSAGE_BYTES) -> bytes | None:
+    """The request's bytes; a RequestError for one larger than ``max_bytes``, checked on
+    Zenoh's buffer before it is copied or parsed (every queryable reads through here)."""
+    if query.payload is None:
+        return None
+    check_size(len(query.payload), max_bytes, "request", RequestError)
+    return query.payload.to_bytes()
 
 
 R = TypeVar("R", bound=Request)
@@ -328,7 +386,7 @@ def accept(
     refusal naming the bad field, or "the <service> is shutting down". For queryables
     that answer later from a worker (the query is dropped here only when refused)."""
     try:
-        request = request_type.parse(query_payload(query))
+        request = request_type.parse(query_payload(query, request_type.max_bytes))
     except RequestError as exc:
         reply_error(query, str(exc), exc.field)
         query.drop()
@@ -346,6 +404,7 @@ def serve(
     encoding: str,
     name: str,
     on_exit: Callable[[], None] | None = None,
+    max_bytes: int = MAX_MESSAGE_BYTES,
 ) -> threading.Thread:
     """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
     the session closes: ``handler(payload) -> reply bytes``.
@@ -354,13 +413,13 @@ def serve(
     (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
     says what failed, and an unexpected exception is logged with its traceback and
     answered with its type. ``on_exit`` runs in the thread when it ends (e.g. to close
-    a GL context the thread owns).
+    a GL context the thread owns). A request larger than ``max_bytes`` is refused unread.
     """
 
     def answer(query: zenoh.Query) -> None:
         with query:
             try:
-                reply = handler(query_payload(query))
+                reply = handler(query_payload(query, max_bytes))
             except InputError as exc:
                 log.warning("%s request refused: %s", name, exc)
                 reply_error(query, str(exc), exc.field)

@@ -1,6 +1,7 @@
-"""Child processes under supervision: start, wait until ready or alive, report deaths, stop.
+"""Child processes under supervision: start, wait until ready or alive, report deaths,
+restart the ones marked ``restart`` with backoff, stop.
 
-``manifolds up`` and ``manifolds demo`` share it. A child's output goes line by line to
+``manifolds up`` (restarts) and ``manifolds demo`` (a death is an error) share it. A child's output goes line by line to
 a sink (default: printed with a ``name |`` prefix); children get SIGTERM from the kernel
 if the supervising process dies, so none is left orphaned.
 """
@@ -44,8 +45,17 @@ class Child:
     reported_exit: bool = False
     env: dict[str, str] | None = None  # extra variables for this child only
     sink: Callable[[str, str], None] | None = None  # (name, line)
+    restart: bool = False  # restarted with backoff by Supervisor.supervise when it dies
+    restarts: int = 0
+    restarts_in_a_row: int = 0  # since it last ran for STABLE_S
+    last_exit_code: int | None = None
+    started_at: float = 0.0  # time.monotonic() of the last start
+    restart_at: float | None = None  # when the pending restart is due
 
     def start(self, env: dict[str, str]) -> None:
+        self.started_at = time.monotonic()
+        self.restart_at = None
+        self.ready.clear()
         self.proc = subprocess.Popen(
             self.argv,
             env=dict(env, **(self.env or {})),
@@ -124,6 +134,53 @@ class Supervisor:
             self.log.error("%s not alive after %.0f s", child.name, timeout_s)
         return False
 
+    def supervise(self, now: float | None = None) -> list[Child]:
+        """Restart the dead children marked ``restart``, each after its backoff
+        (:func:`backoff_s`: 0.5 s doubling to 30 s, reset once a child has run for a
+        minute); log each death and each restart. Returns the children restarted now.
+        Call it periodically."""
+        now = time.monotonic() if now is None else now
+        restarted = []
+        for child in self.started:
+            if not child.restart or child.proc is None or child.alive():
+                continue
+            if child.restart_at is None:  # a death not yet seen
+                if now - child.started_at >= STABLE_S:
+                    child.restarts_in_a_row = 0
+                delay = backoff_s(child.restarts_in_a_row)
+                child.last_exit_code = child.proc.returncode
+                child.restart_at = now + delay
+                child.reported_exit = True
+                self.log.error(
+                    "%s exited with code %s: restarting in %.1f s (restart %d)",
+                    child.name, child.last_exit_code, delay, child.restarts + 1,
+                )  # fmt: skip
+            elif now >= child.restart_at:
+                child.restarts += 1
+                child.restarts_in_a_row = child.restarts_in_a_row + 1
+                child.start(self.env)
+                child.reported_exit = False
+                self.log.warning(
+                    "%s restarted (pid %d, restart %d)", child.name, child.proc.pid, child.restarts
+                )
+                restarted.append(child)
+        return restarted
+
+    def status(self) -> list[dict]:
+        """One row per child: name, service, instance, pid, alive, restarts, last exit code."""
+        return [
+            {
+                "name": c.name,
+                "service": c.service,
+                "instance": c.instance,
+                "pid": c.proc.pid if c.proc is not None else None,
+                "alive": c.alive(),
+                "restarts": c.restarts,
+                "last_exit_code": c.last_exit_code,
+            }
+            for c in self.started
+        ]
+
     def newly_dead(self) -> list[Child]:
         """Children that exited since the last call (each reported once)."""
         dead = []
@@ -144,6 +201,15 @@ class Supervisor:
 
     def __exit__(self, *exc: object) -> None:
         self.stop_all()
+
+
+#: a child that ran this long before it died is restarted without the accumulated backoff [s]
+STABLE_S = 60.0
+
+
+def backoff_s(restarts_in_a_row: int) -> float:
+    """The wait before a restart [s]: 0.5 s, doubling with each restart in a row, at most 30 s."""
+    return min(30.0, 0.5 * 2.0**restarts_in_a_row)
 
 
 def _stop_all(children: list[Child], grace_s: float = 5.0) -> None:

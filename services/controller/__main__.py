@@ -28,6 +28,7 @@ from shared.bus import (
     Latest,
     accept,
     declare_alive,
+    decode_sample,
     hot_publisher,
     open_session_or_fail,
     receive_loop,
@@ -38,7 +39,6 @@ from shared.bus import (
 from shared.messages import (
     HandState,
     ManifoldAnnouncement,
-    MessageError,
     encode_joints,
 )
 from shared.messages.controller import CycleReport, TurnReply, TurnRequest
@@ -53,21 +53,22 @@ class ZenohHandLink:
 
     States arrive in a one-slot mailbox (:class:`shared.bus.Latest`): the control acts on
     the present, so when the controller falls behind physics running faster than real
-    time the backlog is skipped (and counted), not queued.
+    time the backlog is skipped (and counted), not queued. Between turns states are not
+    kept at all (``start_turn`` / ``end_turn``): an idle controller takes 250 states a
+    second and does nothing with them.
     """
 
     def __init__(self, session: zenoh.Session, settings: ControllerSettings, drops: DropCounter):
         self.settings = settings
         self.drops = drops
         self._states = Latest()
+        self._in_turn = threading.Event()
         self._alive_physics: set[str] = set()
         self._gone_since: float | None = time.monotonic()
         self._lock = threading.Lock()
         self._physics_up = threading.Event()
         self._pub = hot_publisher(session, keys.hand_target(settings.hand))
-        self._sub = session.declare_subscriber(
-            keys.hand_state(settings.hand), lambda sample: self._states.put(sample.payload)
-        )
+        self._sub = session.declare_subscriber(keys.hand_state(settings.hand), self._on_state)
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.alive_any("physics"), self._on_alive, history=True
         )
@@ -90,20 +91,28 @@ class ZenohHandLink:
                     self._gone_since = time.monotonic()
                     self._physics_up.clear()
 
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        # no Zenoh call and no decoding here (Zenoh's callback thread): the turn's thread
+        # decodes the one state it takes; outside a turn nothing is kept
+        if self._in_turn.is_set():
+            self._states.put(sample)
+
     def start_turn(self) -> None:
         """Forget the states that came before this turn and restart the skip count."""
         self._states.clear()
         self._states.skipped = 0
+        self._in_turn.set()
+
+    def end_turn(self) -> None:
+        """Stop keeping states (until the next ``start_turn``)."""
+        self._in_turn.clear()
+        self._states.clear()
 
     def next_state(self, timeout_s: float) -> HandState | None:
-        payload = self._states.get(timeout_s)
-        if payload is None:
+        sample = self._states.get(timeout_s)
+        if sample is None:
             return None
-        try:
-            return HandState.decode(payload.to_bytes())
-        except MessageError as exc:
-            self.drops.drop(keys.hand_state(self.settings.hand), str(exc))
-            return None
+        return decode_sample(sample, HandState.decode, self.drops, HandState.max_bytes)
 
     def send(self, q: np.ndarray) -> None:
         self._pub.put(encode_joints(q))
@@ -156,12 +165,9 @@ class Controller:
         return False
 
     def _on_announcement(self, sample: zenoh.Sample) -> None:
-        try:
-            ann = ManifoldAnnouncement.decode(sample.payload.to_bytes())
-        except MessageError as exc:
-            self.drops.drop(str(sample.key_expr), str(exc))
-            return
-        self.cache.invalidate(ann.name, ann.version)
+        ann = decode_sample(sample, ManifoldAnnouncement.decode, self.drops)
+        if ann is not None:
+            self.cache.invalidate(ann.name, ann.version)
 
     def handle(self, query: zenoh.Query) -> None:
         """Runs in the queryable loop: refuse if busy, else run the turn in a worker."""
@@ -191,7 +197,6 @@ class Controller:
         if not self.link.wait_physics(self.settings.physics_timeout_s):
             raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
         entry = self.cache.get(request.manifold_name)
-        self.link.start_turn()
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
@@ -199,18 +204,22 @@ class Controller:
         runner = TurnRunner(self.link, self.settings, stop=self.stopping)
         log.info("turn: %s v%d, %d cycles, speed %.2f", entry.name, entry.version,
                  request.cycles, request.speed)  # fmt: skip
-        result = runner.run(
-            entry.manifold,
-            name=entry.name,
-            version=entry.version,
-            periodic=entry.manifold.is_periodic,
-            phase_pre=entry.phases.pre,
-            phase_contact=entry.phases.contact,
-            radius_range=entry.manifold.radius_range,
-            cycles=request.cycles,
-            speed=request.speed,
-            telemetry_path=telemetry,
-        )
+        self.link.start_turn()
+        try:
+            result = runner.run(
+                entry.manifold,
+                name=entry.name,
+                version=entry.version,
+                periodic=entry.manifold.is_periodic,
+                phase_pre=entry.phases.pre,
+                phase_contact=entry.phases.contact,
+                radius_range=entry.manifold.radius_range,
+                cycles=request.cycles,
+                speed=request.speed,
+                telemetry_path=telemetry,
+            )
+        finally:
+            self.link.end_turn()
         result.states_skipped = self.link.skipped
         if result.states_skipped:
             log.info("skipped %d stale states (the controller fell behind physics)",

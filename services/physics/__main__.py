@@ -27,11 +27,12 @@ from shared.bus import (
     declare_alive,
     json_publisher,
     open_session_or_fail,
+    sample_bytes,
     serve,
     shutdown_on_signals,
 )
 from shared.errors import InputError
-from shared.messages import ENCODING_JSON, ENCODING_PNG
+from shared.messages import ENCODING_JSON, ENCODING_PNG, JointTarget, MessageError, StepRequest
 from shared.settings import BusSettings, load_or_fail
 
 log = logging.getLogger("mm.physics")
@@ -55,13 +56,20 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
             except InputError as exc:
                 log.error("%s", exc)
                 return 2
+
             # The callback only decodes and validates into the core's pending slot
             # (no Zenoh call, no simulation lock): every bad payload is counted,
             # and a bad payload never displaces a good target still waiting to
             # be applied (which a RingChannel(1) of raw samples would do).
-            session.declare_subscriber(
-                keys.hand_target(hand), lambda sample: core.on_target(sample.payload.to_bytes())
-            )
+            def on_target(sample: zenoh.Sample) -> None:
+                try:  # an oversized payload is refused by its size, unread
+                    payload = sample_bytes(sample, JointTarget.max_bytes)
+                except MessageError as exc:
+                    core.reject("target", str(exc))
+                    return
+                core.on_target(payload)
+
+            session.declare_subscriber(keys.hand_target(hand), on_target)
             handlers: dict[str, tuple[Callable[[bytes | None], bytes], str]] = {
                 "reset": (core.handle_reset, ENCODING_JSON),
                 "info": (core.handle_info, ENCODING_JSON),
@@ -77,6 +85,7 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                     encoding,
                     f"physics-{op}",
                     on_exit=core.close_renderer if op == "render" else None,
+                    max_bytes=StepRequest.max_bytes if op == "step" else JointTarget.max_bytes,
                 )
                 for op, (handler, encoding) in handlers.items()
             ]

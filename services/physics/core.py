@@ -126,17 +126,18 @@ class PhysicsCore:
         try:
             q = self.task.check_target(decode_joints_any(payload, self.task.posture_dim))
         except (MessageError, ValueError) as exc:
-            self._reject(where, str(exc))
+            self.reject(where, str(exc))
             return False
         except Exception as exc:  # noqa: BLE001 - a bad payload must never kill the service
-            self._reject(where, f"{type(exc).__name__}: {exc}")
+            self.reject(where, f"{type(exc).__name__}: {exc}")
             return False
         with self._pending_lock:
             self._pending = q
             self._last_target_wall = time.monotonic()
         return True
 
-    def _reject(self, where: str, reason: str) -> None:
+    def reject(self, where: str, reason: str) -> None:
+        """Count (``info.rejected_targets``) and log, at a bounded rate, a refused target."""
         with self._pending_lock:
             self.rejected[where] += 1
             n = self.rejected[where]

@@ -20,7 +20,7 @@ from shared import keys
 from shared.bus import (
     DropCounter,
     declare_alive,
-    decode_or_drop,
+    decode_sample,
     hot_publisher,
     open_session_or_fail,
     receive_loop,
@@ -49,9 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             )
 
             def echo(sample: zenoh.Sample) -> None:
-                q = decode_or_drop(
-                    decode_joints, sample.payload.to_bytes(), str(sample.key_expr), drops
-                )
+                q = decode_sample(sample, decode_joints, drops)
                 if q is not None:
                     out.put(encode_joints(q))
 

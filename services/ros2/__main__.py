@@ -86,9 +86,7 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
         count = {"states": 0, "commands": 0}
 
         def on_state(sample: zenoh.Sample) -> None:
-            state = bus.decode_or_drop(
-                HandState.decode, sample.payload.to_bytes(), str(sample.key_expr), drops
-            )
+            state = bus.decode_sample(sample, HandState.decode, drops)
             if state is None:
                 return
             try:
@@ -109,11 +107,13 @@ def run(settings: Ros2Settings, bus_settings: BusSettings) -> int:
         def on_command(type_name: str):
             def handle(sample: zenoh.Sample) -> None:
                 where = f"{sample.key_expr} ({type_name})"
-                try:
+
+                def decode(payload: bytes):
                     with lock:
-                        q = bridge.command(type_name, sample.payload.to_bytes())
-                except CommandError as exc:
-                    drops.drop(where, str(exc))
+                        return bridge.command(type_name, payload)
+
+                q = bus.decode_sample(sample, decode, drops, where=where)
+                if q is None:
                     return
                 target.put(encode_joints(q))
                 count["commands"] += 1

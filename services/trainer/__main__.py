@@ -29,7 +29,7 @@ from shared.bus import (
     DropCounter,
     accept,
     declare_alive,
-    decode_or_drop,
+    decode_sample,
     open_session_or_fail,
     put_json,
     receive_loop,
@@ -272,16 +272,17 @@ def _on_demo(sample: Any, demos: Demos, drops: DropCounter) -> None:
         drops.drop(key, "not a demo key")
         return
     task, last = parsed
-    payload = sample.payload.to_bytes()
     if last == "done":
-        done = decode_or_drop(DemosDone.decode, payload, key, drops)
+        done = decode_sample(sample, DemosDone.decode, drops, DemosDone.max_bytes, key)
         if done is not None:
             log.info(
                 "recording for %s done: %d sequences (seed %s); %d held",
                 task, len(done.sequence_ids), done.seed, len(demos.get(task)),
             )  # fmt: skip
         return
-    seq = decode_or_drop(lambda p: decode_demo(p, task), payload, key, drops)
+    seq = decode_sample(
+        sample, lambda p: decode_demo(p, task), drops, DemonstrationMessage.max_bytes, key
+    )
     if seq is None:
         return
     if last.isdigit() and int(last) != seq.sequence_id:

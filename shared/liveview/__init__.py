@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from shared import keys, tasks
-from shared.bus import DropCounter, decode_or_drop
+from shared.bus import DropCounter, decode_sample
 from shared.errors import ManifoldsError
 from shared.messages import HandState, PhysicsEvent, PhysicsInfo
 from shared.physics_client import PhysicsClient
@@ -176,9 +176,7 @@ class LiveView:
 
     # --- bus callbacks (no Zenoh calls, no blocking) -----------------------------------------
     def _on_state(self, sample: Any) -> None:
-        state = decode_or_drop(
-            HandState.decode, sample.payload.to_bytes(), str(sample.key_expr), self._drops
-        )
+        state = decode_sample(sample, HandState.decode, self._drops)
         if state is None:
             return
         with self._cond:
@@ -197,9 +195,7 @@ class LiveView:
             self._cond.notify_all()
 
     def _on_event(self, sample: Any) -> None:
-        event = decode_or_drop(
-            PhysicsEvent.decode, sample.payload.to_bytes(), str(sample.key_expr), self._drops
-        )
+        event = decode_sample(sample, PhysicsEvent.decode, self._drops)
         if event is not None and event.event in ("reset", "ready"):
             with self._cond:
                 self._info_stale = True

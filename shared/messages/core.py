@@ -30,8 +30,23 @@ KeyChunk = Annotated[str, Field(pattern=keys.CHUNK_PATTERN, min_length=1, max_le
 ManifoldName = Annotated[str, Field(pattern=keys.MANIFOLD_NAME_PATTERN, max_length=64)]
 
 
+#: the largest JSON message or request a decoder looks at [bytes]; a message type that
+#: needs more (demonstrations, step requests and replies) says so in ``max_bytes``
+MAX_MESSAGE_BYTES = 1 << 20
+#: the deepest JSON nesting any decoder accepts: pydantic-core's parser (jiter, in Rust)
+#: refuses deeper documents with "recursion limit exceeded", before any Python object is
+#: built, so nesting can never recurse in Python (tests/shared/test_messages.py checks it)
+MAX_JSON_DEPTH = 200
+
+
 class MessageError(InputError):
     """A payload that cannot be decoded into the expected message."""
+
+
+def check_size(size: int, limit: int, what: str, error: type[MessageError] = MessageError) -> None:
+    """Refuse a payload by its size alone, before anything parses it."""
+    if size > limit:
+        raise error(f"{what}: payload of {size} bytes is larger than the limit of {limit} bytes")
 
 
 # --- hot path: joint vectors ----------------------------------------------------
@@ -86,12 +101,15 @@ class Message(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True, frozen=False)
     kind: ClassVar[str] = "message"
+    #: payloads larger than this are refused unparsed [bytes]
+    max_bytes: ClassVar[int] = MAX_MESSAGE_BYTES
 
     def encode(self) -> bytes:
         return self.model_dump_json().encode()
 
     @classmethod
     def decode(cls, payload: bytes | str) -> Self:
+        check_size(len(payload), cls.max_bytes, f"invalid {cls.__name__}")
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
@@ -147,6 +165,7 @@ class Request(Message):
             payload = b"{}"
         if isinstance(payload, str):
             payload = payload.encode()
+        check_size(len(payload), cls.max_bytes, "request", RequestError)
         if not payload.strip():
             payload = b"{}"
         try:

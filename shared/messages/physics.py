@@ -214,6 +214,8 @@ class StepRequest(Request):
     last target is held for ``n_steps`` and one state is returned.
     """
 
+    max_bytes = 8 << 20  # MAX_STEP_TARGETS door postures of 28 (~3.5 MB) with room to spare
+
     targets: Annotated[list[Posture], Field(max_length=MAX_STEP_TARGETS)] = Field(
         default_factory=list
     )
@@ -223,6 +225,8 @@ class StepRequest(Request):
 
 
 class StepReply(Message):
+    max_bytes = 64 << 20  # one HandState (~2 kB) per target, up to MAX_STEP_TARGETS
+
     states: list[HandState]
     blowup: bool = Field(
         default=False, description="a numerical blow-up reset the scene during this request"

@@ -88,6 +88,8 @@ class DemonstrationMessage(Message):
     20 Hz; without ``cap_angle``, zeros.
     """
 
+    max_bytes = 8 << 20  # MAX_DEMO_POSTURES imported postures of 24 (~5 MB) with room to spare
+
     sequence_id: Annotated[int, Field(ge=0)]
     radius_cm: Annotated[FiniteFloat, Field(gt=0.0, le=100.0)] | None = Field(
         default=None, description="cap turning's parameter (required for that task)"

@@ -11,7 +11,7 @@ from services.controller.__main__ import ZenohHandLink
 from services.controller.local import LocalHandLink
 from services.controller.settings import ControllerSettings
 from shared import keys
-from shared.bus import DropCounter
+from shared.bus import DropCounter, Latest
 
 
 def _states(n: int):
@@ -24,6 +24,7 @@ def test_a_backlog_is_skipped_to_the_newest_state(bus_session):
     link = ZenohHandLink(bus_session, settings, DropCounter(logging.getLogger("test")))
     pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
     states = _states(6)
+    link.start_turn()
     for s in states:
         pub.put(s.encode())
     assert link._states.wait_received(len(states), timeout_s=5.0)
@@ -45,9 +46,35 @@ def test_a_bad_state_is_counted_and_skipped(bus_session):
     drops = DropCounter(logging.getLogger("test"))
     link = ZenohHandLink(bus_session, settings, drops)
     pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
+    link.start_turn()
     pub.put(b'{"t": "not a state"}')
     assert link.next_state(timeout_s=1.0) is None
     assert drops.total == 1
+    pub.undeclare()
+
+
+def test_an_idle_link_keeps_no_states(bus_session):
+    """Between turns states are not queued (issue 17: an idle controller logged a drop
+    for every state it could not queue); the ones of a turn are, and after it none."""
+    settings = ControllerSettings()
+    link = ZenohHandLink(bus_session, settings, DropCounter(logging.getLogger("test")))
+    pub = bus_session.declare_publisher(keys.hand_state(settings.hand))
+    state = _states(1)[0]
+    # a turn's first state shows that the link's subscriber is connected
+    link.start_turn()
+    pub.put(state.encode())
+    assert link.next_state(timeout_s=5.0) is not None
+    link.end_turn()
+    seen = Latest()  # a second subscriber of the same session: the idle states did arrive
+    watch = bus_session.declare_subscriber(keys.hand_state(settings.hand), seen.put)
+    for _ in range(50):
+        pub.put(state.encode())
+    assert seen.wait_received(50, timeout_s=5.0)
+    watch.undeclare()
+    link.start_turn()
+    pub.put(state.encode())
+    assert link.next_state(timeout_s=5.0) is not None
+    assert link._states.received == 2  # the 50 idle states were never kept
     pub.undeclare()
 
 
