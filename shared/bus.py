@@ -449,6 +449,19 @@ def serve(
     return thread
 
 
+def serve_key(
+    session: zenoh.Session,
+    key: str,
+    handler: Callable[[bytes | None], bytes],
+    encoding: str,
+    name: str,
+    max_bytes: int = MAX_MESSAGE_BYTES,
+) -> threading.Thread:
+    """:func:`serve` on a new FifoChannel queryable of ``key``."""
+    queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(16))
+    return serve(queryable, handler, encoding, name, max_bytes=max_bytes)
+
+
 # --- running until told to stop ------------------------------------------------------------
 @contextmanager
 def shutdown_on_signals() -> Iterator[threading.Event]:

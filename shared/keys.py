@@ -125,6 +125,10 @@ def controller_turn(hand: str = DEFAULT_HAND) -> str:
     return f"{ROOT}/controller/{_chunk(hand, 'hand')}/turn"
 
 
+# --- the launcher (`manifolds up`) -----------------------------------------------
+UP_STATUS = f"{ROOT}/up/status"
+
+
 # --- probe (foundation smoke-test participant) ---------------------------------
 def probe_in(instance: str) -> str:
     return f"{ROOT}/probe/{_chunk(instance, 'instance')}/in"
@@ -266,6 +270,7 @@ def documented_examples() -> list[str]:
         TRAINER_PROGRESS,
         f"{ROOT}/store/manifolds/<name>",
         controller_turn(),
+        UP_STATUS,
         f"{ROOT}/probe/<instance>/in",
         f"{ROOT}/probe/<instance>/out",
     ]

@@ -1,4 +1,5 @@
-"""``manifolds status``: the participants that are alive on the bus (liveliness)."""
+"""``manifolds status``: the participants that are alive on the bus (liveliness), and,
+when a ``manifolds up`` supervises them, how often each was restarted."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ import argparse
 import json
 import sys
 
-from shared.bus import BusError, live_participants, open_session
+from shared import keys
+from shared.bus import BusError, live_participants, open_session, query
+from shared.messages import MessageError
+from shared.messages.supervisor import UpStatus
 from shared.settings import BusSettings, load
 
 HELP = "list the live services (from their liveliness tokens)"
@@ -33,16 +37,41 @@ def run(args: argparse.Namespace) -> int:
         return 2
     with session:
         participants = live_participants(session, timeout_s=args.timeout)
+        supervised = _supervised(session, args.timeout)
     missing = sorted(set(args.require) - {p.service for p in participants})
     if args.json:
-        print(json.dumps([{"service": p.service, "instance": p.instance} for p in participants]))
+        rows = []
+        for p in participants:
+            row = {"service": p.service, "instance": p.instance}
+            if (p.service, p.instance) in supervised:
+                row["restarts"] = supervised[p.service, p.instance].restarts
+            rows.append(row)
+        print(json.dumps(rows))
     elif not participants:
         print("no live services")
     else:
-        print(f"{'service':<12} instance")
+        print(f"{'service':<12} {'instance':<12} restarts")
         for p in participants:
-            print(f"{p.service:<12} {p.instance}")
+            child = supervised.get((p.service, p.instance))
+            print(f"{p.service:<12} {p.instance:<12} {child.restarts if child else '-'}")
+    for child in supervised.values():
+        if not child.alive:
+            print(
+                f"{child.name}: down, restarting (exit code {child.last_exit_code}, "
+                f"{child.restarts} restarts)",
+                file=sys.stderr,
+            )
     if missing:
         print(f"not alive: {', '.join(missing)}", file=sys.stderr)
         return 1
     return 0
+
+
+def _supervised(session, timeout_s: float) -> dict:
+    """(service, instance) -> ChildStatus of the children a ``manifolds up`` supervises
+    (the router under its own name); empty when none answers."""
+    try:
+        status = UpStatus.decode(query(session, keys.UP_STATUS, timeout_s=timeout_s))
+    except (BusError, MessageError):
+        return {}
+    return {(c.service or c.name, c.instance): c for c in status.children}

@@ -2,7 +2,9 @@
 
 Logs are prefixed with the child's name. Each child must declare its
 liveliness token before the launcher reports the system up. A child that dies
-is reported loudly and not restarted. Ctrl-C / SIGTERM stops every child
+(the router too) is logged and restarted with backoff (0.5 s doubling to 30 s);
+``mm/up/status`` answers the children with their restart counts (``manifolds
+status`` shows them). Ctrl-C / SIGTERM stops every child
 (SIGTERM, then SIGKILL after a grace period); children also get SIGTERM from
 the kernel if the launcher itself is killed, so none is left orphaned.
 
@@ -17,7 +19,10 @@ import logging
 import sys
 import time
 
-from shared.bus import BusError, open_session, shutdown_on_signals
+from shared import keys
+from shared.bus import BusError, open_session, serve_key, shutdown_on_signals
+from shared.messages import ENCODING_JSON
+from shared.messages.supervisor import ChildStatus, UpStatus, UpStatusRequest
 from shared.settings import BusSettings, RouterSettings, load
 from shared.supervisor import Child, Supervisor
 from shared.util import module_exists
@@ -74,10 +79,10 @@ def _children(args: argparse.Namespace) -> list[Child]:
                 f"installed: {', '.join(installed) or 'none'}"
             )
     py = sys.executable
-    children = [Child(s, [py, "-m", f"services.{s}"], service=s) for s in wanted]
+    children = [Child(s, [py, "-m", f"services.{s}"], service=s, restart=True) for s in wanted]
     children += [
         Child(f"probe-{i}", [py, "-m", "services.probe", "--instance", f"probe-{i}"], "probe",
-              instance=f"probe-{i}")
+              instance=f"probe-{i}", restart=True)
         for i in range(1, args.probes + 1)
     ]  # fmt: skip
     return children
@@ -89,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     children = _children(args)
     router = None
     if not args.no_router:
-        router = Child("router", [sys.executable, "-m", "services.cli.router"])
+        router = Child("router", [sys.executable, "-m", "services.cli.router"], restart=True)
         router.ready_marker = "router ready"
     t0 = time.monotonic()
     supervisor = Supervisor()
@@ -107,6 +112,13 @@ def run(args: argparse.Namespace) -> int:
                 log.error("%s", exc)
                 return 2
             with session:
+
+                def status(payload: bytes | None) -> bytes:
+                    UpStatusRequest.parse(payload)
+                    rows = [ChildStatus(**row) for row in supervisor.status()]
+                    return UpStatus(children=rows).encode()
+
+                serve_key(session, keys.UP_STATUS, status, ENCODING_JSON, "up-status")
                 for child in children:
                     supervisor.start(child)
                 for child in children:
@@ -118,15 +130,7 @@ def run(args: argparse.Namespace) -> int:
                 if args.exit_when_up:
                     return 0
                 while not stop.wait(0.2):
-                    for child in supervisor.newly_dead():
-                        log.error(
-                            "%s exited with code %s (not restarted)",
-                            child.name,
-                            child.proc.returncode,
-                        )
-                    if router is not None and not router.alive():
-                        log.error("the router is gone: stopping everything")
-                        return 1
+                    supervisor.supervise()  # logs each death and restart
             return 0
         finally:
             # Services first, the router last, so services close their sessions cleanly.

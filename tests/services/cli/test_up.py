@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -79,12 +80,16 @@ def test_up_probes_roundtrip_and_kill(launched):
         up.wait_for_line("dropped message on mm/probe/probe-1/in", timeout=5)
         sub.undeclare()
 
-        # SIGKILL one probe: its liveliness token disappears within 2 s.
-        gone = threading.Event()
+        # SIGKILL one probe: its liveliness token disappears within 2 s, and the launcher
+        # restarts it (issue 17: a dead service stayed dead).
+        gone, back = threading.Event(), threading.Event()
 
         def on_alive(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE and str(sample.key_expr).endswith("probe-1"):
-                gone.set()
+            if str(sample.key_expr).endswith("probe-1"):
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    gone.set()
+                elif gone.is_set():
+                    back.set()
 
         watch = session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_alive)
         (pid,) = _pids_with("services.probe --instance probe-1")
@@ -92,13 +97,42 @@ def test_up_probes_roundtrip_and_kill(launched):
         t_kill = time.monotonic()
         assert gone.wait(2.0), "probe-1 still alive 2 s after SIGKILL"
         assert time.monotonic() - t_kill < 2.0
+        up.wait_for_line("probe-1 exited with code -9: restarting in 0.5 s (restart 1)", 5)
+        assert back.wait(30), f"probe-1 not back 30 s after SIGKILL:\n{up.output[-2000:]}"
+        print(f"probe-1 back {time.monotonic() - t_kill:.1f} s after SIGKILL")
         watch.undeclare()
+        up.wait_for_line("probe-1 restarted (pid", 5)
+        (new_pid,) = _pids_with("services.probe --instance probe-1")
+        assert new_pid != pid
         remaining = {(p.service, p.instance) for p in live_participants(session)}
-        assert ("probe", "probe-1") not in remaining
-        assert ("probe", "probe-2") in remaining
+        assert {("probe", "probe-1"), ("probe", "probe-2")} <= remaining
 
-    # The launcher reports the death, does not restart it, and stops all on SIGTERM.
-    up.wait_for_line("probe-1 exited with code -9 (not restarted)", timeout=5)
+        # the restarted probe serves again
+        got.clear()
+        echoed.clear()
+        sub = session.declare_subscriber(keys.probe_out("probe-1"), on_echo)
+        deadline = time.monotonic() + 5
+        while not got.is_set() and time.monotonic() < deadline:
+            session.put(keys.probe_in("probe-1"), encode_joints(q))
+            got.wait(0.2)
+        assert echoed and np.array_equal(echoed[0], q)
+        sub.undeclare()
+
+    # `manifolds status` shows the restart
+    env = dict(up.env, MM_BUS_CONNECT=endpoint)
+    status = python_module("services.cli", "status", "--json", env=env)
+    with status:
+        status.proc.wait(timeout=30)
+    assert status.proc.returncode == 0, status.output
+    rows = json.loads(status.output.strip().splitlines()[-1])
+    assert {"service": "probe", "instance": "probe-1", "restarts": 1} in rows
+    assert {"service": "probe", "instance": "probe-2", "restarts": 0} in rows
+    table = python_module("services.cli", "status", env=env)
+    with table:
+        table.proc.wait(timeout=30)
+    assert any(line.split() == ["probe", "probe-1", "1"] for line in table.lines), table.output
+
+    # SIGTERM stops all
     assert up.stop(signal.SIGTERM) == 0
     assert not _pids_with("services.probe --instance probe-2")
     assert not _pids_with(f"MM_ROUTER_LISTEN={endpoint}")
