@@ -79,7 +79,7 @@ def _finite(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-TRANSIENT = ("no reply from", "busy: a turn is already running")
+TRANSIENT = ("no reply from", "without a reply", "busy: a turn is already running")
 
 
 def retry(fn, what: str, stage: Stage, attempts: int = 3, wait_s: float = 2.0):
