@@ -27,3 +27,18 @@ def test_every_service_package_is_in_the_independence_contract() -> None:
         f"services.{p.name}" for p in (REPO / "services").iterdir() if (p / "__init__.py").exists()
     )
     assert sorted(independent["modules"]) == packages
+
+
+def test_services_read_bus_payloads_only_through_shared_bus() -> None:
+    """One decoding path (issue 17): a service's subscriber or queryable never copies a
+    payload itself (``payload.to_bytes()``), it goes through ``shared.bus.decode_sample``,
+    ``sample_bytes`` or ``query_payload``, which refuse an oversized one by its size first.
+    Clients that read replies (the CLI, the demo) are not services."""
+    offenders = []
+    for path in sorted((REPO / "services").glob("*/__main__.py")) + [
+        REPO / "shared" / "liveview" / "__init__.py"
+    ]:
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if "payload.to_bytes()" in line:
+                offenders.append(f"{path.relative_to(REPO)}:{n}: {line.strip()}")
+    assert not offenders, "\n".join(offenders)
