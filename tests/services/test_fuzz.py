@@ -49,6 +49,9 @@ from shared.messages.supervisor import UpStatus
 from shared.settings import BusSettings
 from tests.utils import free_port, python_module, service_env
 
+# the first test also starts nine children under `manifolds up` (slow on a loaded machine)
+pytestmark = pytest.mark.timeout(600)
+
 #: the most any service's resident memory may grow over the whole fuzz and the floods,
 #: measured after a warm-up (one valid request on every queryable) [MiB]. Measured
 #: (`pytest -s tests/services/test_fuzz.py` prints the table): +20 MiB at most, once, in
@@ -255,10 +258,18 @@ def system(tmp_path_factory) -> Iterator[System]:
         MM_CONTROLLER_TELEMETRY_DIR=str(tmp),
     )
     up = python_module(
-        "services.cli", "up", "--services", ",".join(SERVICES), "--probes", "1", env=env
+        "services.cli",
+        "up",
+        "--services",
+        ",".join(SERVICES),
+        "--probes",
+        "1",
+        "--timeout",
+        "240",
+        env=env,  # a loaded 2-core machine starts nine children slowly
     )
     with up:
-        up.wait_for_line("all up", timeout=180)
+        up.wait_for_line("all up", timeout=300)
         with open_session(BusSettings(connect=[endpoint])) as session:
             yield System(up, session)
 
