@@ -61,7 +61,9 @@ RSS_BOUND_MB = 64
 #: of its own): measured +85..+140 MiB, mostly at the first fuzzed resets, then flat
 PHYSICS_RSS_BOUND_MB = 192
 EXAMPLES = 6  # hypothesis examples per strategy and key (derandomized)
-ANSWER_S = 5.0  # a refusal comes within this [s]
+#: a refusal comes within this [s]: a bound against hangs on a loaded machine, not a speed
+#: (the slowest refusal is printed; issue 17 measured 0.15 s on an idle one)
+ANSWER_S = 30.0
 TEN_MB = b"x" * 10_000_000
 NESTED_ARRAY = b"[" * 10_000 + b"]" * 10_000
 NESTED_OBJECT = b'{"a":' * 10_000 + b"1" + b"}" * 10_000
@@ -197,6 +199,7 @@ class System:
         self.up = up
         self.session = session
         self.pids = {c.name: c.pid for c in self.status().children}
+        self.slowest = (0.0, "")  # the slowest answer to a fuzzed payload [s], its key
         # Warm up: the first use of each request loads code and builds caches (physics'
         # renderer, the recorder, the trainer's learners); memory is measured after it.
         for lst in LISTENED:
@@ -221,8 +224,11 @@ class System:
         """("ok", bytes) or ("err", ErrorReply) within ``timeout_s``; fails on silence."""
         t0 = time.monotonic()
         replies = list(self.session.get(key, payload=payload, timeout=timeout_s))
-        assert replies, f"no answer from {key} within {time.monotonic() - t0:.1f} s"
+        assert replies, (
+            f"no answer from {key} within {time.monotonic() - t0:.1f} s:\n{self.up.output[-3000:]}"
+        )
         reply = replies[0]
+        self.slowest = max(self.slowest, (time.monotonic() - t0, key))
         if reply.ok is not None:
             return "ok", reply.ok.payload.to_bytes()
         raw = reply.err.payload.to_bytes()
@@ -406,7 +412,7 @@ def _until_target(system: System, q: np.ndarray, timeout_s: float = 20.0) -> Non
     and a query travel apart, so the target may arrive after the first step."""
     deadline = time.monotonic() + timeout_s
     while True:
-        system.ask(keys.physics_step(), b'{"n_steps": 1}')
+        system.ask(keys.physics_step(), b'{"n_steps": 1}', timeout_s=60.0)
         target = np.array(system.info().target)
         if np.allclose(target, q) or time.monotonic() > deadline:
             break
@@ -475,6 +481,7 @@ def test_floods_and_memory(system: System) -> None:
     rss = {name: _rss_mb(pid) for name, pid in system.pids.items()}
     growth = {name: rss[name] - system.rss0[name] for name in rss}
     print(f"20,000 targets sent in {sent_s:.2f} s; 1,000 queries answered in {query_s:.2f} s")
+    print(f"slowest answer to a query: {system.slowest[0]:.2f} s ({system.slowest[1]})")
     print("RSS [MiB] start -> end: " + ", ".join(
         f"{n} {system.rss0[n]:.0f} -> {rss[n]:.0f}" for n in sorted(rss)))  # fmt: skip
     bound = {name: PHYSICS_RSS_BOUND_MB if name == "physics" else RSS_BOUND_MB for name in rss}

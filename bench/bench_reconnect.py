@@ -1,0 +1,98 @@
+"""Reconnection after the router is killed (-9) and restarted on the same endpoint.
+
+Starts a router, physics (lockstep), the datasource, the trainer (no upload) and the
+controller; then, three times, kills the router with SIGKILL, starts a new one on the
+same endpoint and measures the time from the new router's "router ready" to every
+service's liveliness token being back (seen by a fresh client session). Goal (issue
+17): < 5 s. ``tests/services/test_router_restart.py`` checks the behaviour (tokens,
+queryables, announcements, the next turn); this measures its time.
+
+Run: ``make bench`` or ``.venv/bin/python -m bench.run_all reconnect``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
+
+from bench._procs import REPO, free_port, service
+
+SERVICES = {
+    "physics": "physics ready",
+    "datasource": "datasource ready",
+    "trainer": "trainer ready",
+    "controller": "ready",
+}
+ROUNDS = 3
+
+
+def _router(env: dict[str, str]) -> subprocess.Popen:
+    p = subprocess.Popen(
+        [sys.executable, "-m", "services.cli.router"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+        cwd=REPO,
+    )
+    for line in p.stdout:  # type: ignore[union-attr]
+        if "router ready" in line:
+            return p
+    raise RuntimeError(f"the router exited: rc {p.wait()}")
+
+
+def _all_back(endpoint: str, deadline_s: float = 120.0) -> float:
+    from shared import bus
+    from shared.settings import BusSettings
+
+    t0 = time.monotonic()
+    with bus.open_session(BusSettings(connect=[endpoint])) as session:
+        while time.monotonic() - t0 < deadline_s:
+            alive = {p.service for p in bus.live_participants(session, timeout_s=0.5)}
+            if set(SERVICES) <= alive:
+                return time.monotonic() - t0
+    raise RuntimeError(f"not every service back within {deadline_s} s")
+
+
+def main() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
+    env.update(
+        MM_ROUTER_LISTEN=endpoint,
+        MM_BUS_CONNECT=endpoint,
+        PYTHONUNBUFFERED="1",
+        MM_PHYSICS_CLOCK="lockstep",
+        MM_TRAINER_UPLOAD="false",
+    )
+    router = _router(env)
+    times = []
+    try:
+        with ExitStack() as stack:
+            for name, ready in SERVICES.items():
+                stack.enter_context(service(f"services.{name}", env, ready))
+            _all_back(endpoint)
+            for _ in range(ROUNDS):
+                router.send_signal(signal.SIGKILL)
+                router.wait()
+                router.stdout.close()  # type: ignore[union-attr]
+                router = _router(env)
+                times.append(_all_back(endpoint))
+    finally:
+        router.send_signal(signal.SIGTERM)
+        router.wait(10)
+    print("| services | rounds | all back after the router restart [s]: min | median | max |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    print(
+        f"| {', '.join(SERVICES)} | {ROUNDS} | {min(times):.2f} | "
+        f"{statistics.median(times):.2f} | {max(times):.2f} |"
+    )
+
+
+if __name__ == "__main__":
+    main()
