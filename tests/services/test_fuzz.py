@@ -116,6 +116,16 @@ class Listened:
     work: Callable[[bytes], bool] | None = None  # a valid request that starts real work
 
 
+def _acquires(payload: bytes) -> bool:
+    """A valid lease acquire: it would hold the hand for its ttl (not fuzz)."""
+    from shared.messages.physics import LeaseRequest
+
+    try:
+        return LeaseRequest.parse(payload).op == "acquire"
+    except MessageError:
+        return False
+
+
 def _records(payload: bytes) -> bool:
     """A valid recording request (seconds of work; not fuzz)."""
     from shared.messages.demos import RecordRequest
@@ -136,6 +146,10 @@ LISTENED = [
     Listened(keys.physics_render(), keys.physics_render(), "queryable",
              {"camera": "front", "width": 16, "height": 16}, ("physics",)),
     Listened(keys.physics_step(), keys.physics_step(), "queryable", {"n_steps": 1}, ("physics",)),
+    Listened(keys.physics(keys.DEFAULT_HAND, "lease"), keys.physics(keys.DEFAULT_HAND, "lease"),
+             "queryable", {"op": "acquire", "holder": "fuzz", "ttl_s": 5.0}, ("physics",),
+             mutate={"op": "release", "holder": "fuzz", "token": "not-the-token"},
+             work=_acquires),
     Listened(keys.physics_events(), keys.physics_events(), "subscriber",
              {"event": "reset", "t": 0.0, "message": "fuzz"}, ("viewer",)),
     Listened(keys.DATASOURCE_RECORD, keys.DATASOURCE_RECORD, "queryable",
@@ -203,7 +217,7 @@ class System:
         # Warm up: the first use of each request loads code and builds caches (physics'
         # renderer, the recorder, the trainer's learners); memory is measured after it.
         for lst in LISTENED:
-            if lst.kind == "queryable":
+            if lst.kind == "queryable" and not lst.key.endswith("/lease"):
                 self.ask(lst.key, _dumps(lst.valid), timeout_s=60.0)
         self.rss0 = {name: _rss_mb(pid) for name, pid in self.pids.items()}
 
@@ -360,7 +374,12 @@ def _still_works(system: System, lst: Listened, mark: int) -> None:
     s, up = system.session, system.up
     if lst.kind == "queryable":
         kind, answer = system.ask(lst.key, _dumps(lst.valid), timeout_s=60.0)
-        if lst.key == keys.controller_turn():
+        if lst.key.endswith("/lease"):  # granted: give the hand back at once
+            assert kind == "ok", answer
+            token = json.loads(answer)["token"]
+            release = {"op": "release", "holder": "fuzz", "token": token}
+            assert system.ask(lst.key, _dumps(release))[0] == "ok"
+        elif lst.key == keys.controller_turn():
             assert kind == "err" and "no-such-manifold" in answer.error, answer
         elif lst.key == keys.TRAINER_TRAIN:
             # the demonstrations it holds (one radius, from the recording) are too few to train
@@ -416,7 +435,13 @@ def _until_target(system: System, q: np.ndarray, timeout_s: float = 20.0) -> Non
         target = np.array(system.info().target)
         if np.allclose(target, q) or time.monotonic() > deadline:
             break
-    np.testing.assert_allclose(target, q)
+    info = system.info()
+    np.testing.assert_allclose(
+        target,
+        q,
+        err_msg=f"lease {info.lease}, foreign targets {info.foreign_targets}, "
+        f"rejected {info.rejected_targets}",
+    )
 
 
 def _a_state(system: System) -> bytes:
@@ -442,7 +467,13 @@ def test_fuzz_key(system: System, lst: Listened) -> None:
 
 
 def test_floods_and_memory(system: System) -> None:
-    # 20,000 targets as fast as they go: physics keeps the last good one
+    # 20,000 targets as fast as they go: physics keeps the last good one. Targets are
+    # only taken from a lease holder while one holds the hand (a recording's lease runs
+    # out after its ttl): wait for a free hand
+    deadline = time.monotonic() + 60
+    while system.info().lease is not None:
+        assert time.monotonic() < deadline, f"the hand stays leased: {system.info().lease}"
+        time.sleep(0.2)
     rng = np.random.default_rng(17)
     lo, hi = np.array(system.info().joint_ranges).T
     targets = rng.uniform(lo, hi, (20_000, len(lo)))
