@@ -19,7 +19,7 @@ import zenoh
 
 from shared import keys
 from shared.bus import BusError, live_participants, open_session, query
-from shared.messages import ManifoldAnnouncement, ResetRequest
+from shared.messages import ManifoldAnnouncement, PhysicsInfo, ResetRequest
 from shared.messages.controller import TurnReply, TurnRequest
 from shared.settings import BusSettings
 from shared.store_client import StoreClient
@@ -175,6 +175,13 @@ def test_router_killed_mid_turn_and_restarted(system: System) -> None:
         print(f"all {len(SERVICES)} services alive {reconnect_s:.2f} s after the router restart")
         _queryables_answer(session)
         _announcement_arrives(system, session, version=2)
+        # the interrupted turn's lease could not be released while the router was gone:
+        # it runs out after its ttl (MM_CONTROLLER_LEASE_TTL_S), then the hand is free
+        t_free = time.monotonic()
+        while PhysicsInfo.decode(query(session, keys.physics_info())).lease is not None:
+            assert time.monotonic() - t_free < 60, "the interrupted turn's lease never ran out"
+            time.sleep(0.2)
+        print(f"hand free {time.monotonic() - restarted:.2f} s after the router restart")
         reply = _turn(session, cycles=1)
         assert reply.success and len(reply.cycles) == 1, reply
     # the goal (< 5 s, issue 17) is a speed: printed above, not asserted on a loaded machine
