@@ -32,6 +32,7 @@ from shared.messages import (
     Request,
     RequestError,
 )
+from shared.messages.core import MAX_MESSAGE_BYTES, check_size
 from shared.settings import BusSettings, RouterSettings, fail
 
 log = logging.getLogger("mm.bus")
@@ -230,15 +231,7 @@ def query(
     t0 = time.monotonic()
     replies = list(session.get(key, payload=payload, timeout=timeout_s, attachment=attachment))
     if not replies:
-        waited = time.monotonic() - t0
-        if waited < timeout_s / 2:
-            # Empty at once: no queryable matches, or a secured router dropped a query its
-            # sender may not make (the two look alike to the client).
-            raise BusError(
-                f"nobody answers {key} (no reply after {waited:.1f} s): is the service "
-                "running? On a secured bus: may MM_BUS_USERNAME ask it?"
-            )
-        raise BusError(f"no reply from {key} within {timeout_s} s (is the service running?)")
+        raise BusError(_silence(key, timeout_s, time.monotonic() - t0))
     reply = replies[0]
     if reply.ok is not None:
         return reply.ok.payload.to_bytes()
@@ -251,20 +244,42 @@ def query(
     raise BusError(f"{key} refused the request: {detail}")
 
 
+def _silence(key: str, timeout_s: float, elapsed_s: float) -> str:
+    """What an empty reply list means: the timeout, or (well before it) a query that
+    ended unanswered, which is a lost router connection or a replier that went away."""
+    if elapsed_s >= 0.9 * timeout_s:
+        return f"no reply from {key} within {timeout_s:.1f} s (is the service running?)"
+    return (
+        f"the query to {key} ended after {elapsed_s:.1f} s without a reply (of the "
+        f"{timeout_s:.1f} s allowed): nothing answers it (is the service running? on a "
+        f"secured bus: may MM_BUS_USERNAME ask it?), or the connection to the router or the "
+        f"service was lost while it ran"
+    )
+
+
 # --- counting bad input ------------------------------------------------------------
 class DropCounter:
-    """Counts rejected messages by reason; logs the first few of each and then every 100th."""
+    """Counts rejected messages by reason; logs the first few of each place, then at most
+    one line per place every ``interval_s`` (with the count), so a flood of bad input
+    cannot flood the log."""
 
-    def __init__(self, logger: logging.Logger) -> None:
+    def __init__(self, logger: logging.Logger, first: int = 5, interval_s: float = 10.0) -> None:
         self._log = logger
         self._lock = threading.Lock()
+        self._first = first
+        self._interval_s = interval_s
+        self._logged_at: dict[str, float] = {}
         self.counts: Counter[str] = Counter()
 
     def drop(self, where: str, reason: str) -> None:
+        now = time.monotonic()
         with self._lock:
             self.counts[where] += 1
             n = self.counts[where]
-        if n <= 5 or n % 100 == 0:
+            due = n <= self._first or now - self._logged_at.get(where, -1e9) >= self._interval_s
+            if due:
+                self._logged_at[where] = now
+        if due:
             self._log.warning("dropped message on %s (%d so far): %s", where, n, reason)
 
     @property
@@ -275,6 +290,8 @@ class DropCounter:
 def decode_or_drop(
     decode: Callable[[bytes], Any], payload: bytes, where: str, counter: DropCounter
 ) -> Any | None:
+    """``decode(payload)``, or None after counting the drop: whatever the payload does to
+    the decoder (a MessageError, or anything else it raises) is a drop, never a crash."""
     try:
         return decode(payload)
     except MessageError as exc:
@@ -282,6 +299,33 @@ def decode_or_drop(
     except Exception as exc:  # noqa: BLE001 - a bad payload must never kill a service
         counter.drop(where, f"{type(exc).__name__}: {exc}")
     return None
+
+
+def sample_bytes(sample: Any, max_bytes: int = MAX_MESSAGE_BYTES) -> bytes:
+    """A sample's payload, or a MessageError for one larger than ``max_bytes`` (checked
+    on Zenoh's buffer, before it is copied)."""
+    check_size(len(sample.payload), max_bytes, str(sample.key_expr))
+    return sample.payload.to_bytes()
+
+
+def decode_sample(
+    sample: Any,
+    decode: Callable[[bytes], Any],
+    counter: DropCounter,
+    max_bytes: int = MAX_MESSAGE_BYTES,
+    where: str | None = None,
+) -> Any | None:
+    """The one path from a received sample to a message, for every subscriber: the size
+    is checked on Zenoh's buffer before it is copied or parsed, then ``decode`` runs
+    under :func:`decode_or_drop`. None (counted, logged at a bounded rate) for anything
+    malformed."""
+    where = where or str(sample.key_expr)
+    try:
+        payload = sample_bytes(sample, max_bytes)
+    except MessageError as exc:
+        counter.drop(where, str(exc))
+        return None
+    return decode_or_drop(decode, payload, where, counter)
 
 
 # --- receiving -------------------------------------------------------------------------------
@@ -353,8 +397,13 @@ class Latest:
             self._item, self._has = None, False
 
 
-def query_payload(query: zenoh.Query) -> bytes | None:
-    return query.payload.to_bytes() if query.payload is not None else None
+def query_payload(query: zenoh.Query, max_bytes: int = MAX_MESSAGE_BYTES) -> bytes | None:
+    """The request's bytes; a RequestError for one larger than ``max_bytes``, checked on
+    Zenoh's buffer before it is copied or parsed (every queryable reads through here)."""
+    if query.payload is None:
+        return None
+    check_size(len(query.payload), max_bytes, "request", RequestError)
+    return query.payload.to_bytes()
 
 
 def query_attachment(query: zenoh.Query) -> bytes | None:
@@ -371,7 +420,7 @@ def accept(
     refusal naming the bad field, or "the <service> is shutting down". For queryables
     that answer later from a worker (the query is dropped here only when refused)."""
     try:
-        request = request_type.parse(query_payload(query))
+        request = request_type.parse(query_payload(query, request_type.max_bytes))
     except RequestError as exc:
         reply_error(query, str(exc), exc.field)
         query.drop()
@@ -389,6 +438,7 @@ def serve(
     encoding: str | Callable[[bytes], str],
     name: str,
     on_exit: Callable[[], None] | None = None,
+    max_bytes: int = MAX_MESSAGE_BYTES,
     with_attachment: bool = False,
 ) -> threading.Thread:
     """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
@@ -399,17 +449,19 @@ def serve(
     (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
     says what failed, and an unexpected exception is logged with its traceback and
     answered with its type. ``encoding`` may be a function of the reply bytes (a
-    queryable that answers JSON or a binary frame). ``on_exit`` runs in the thread when it ends (e.g. to close
-    a GL context the thread owns).
+    queryable that answers JSON or a binary frame). ``on_exit`` runs in the thread when it
+    ends (e.g. to close a GL context the thread owns). A request larger than ``max_bytes``
+    is refused unread.
     """
 
     def answer(query: zenoh.Query) -> None:
         with query:
             try:
+                payload = query_payload(query, max_bytes)
                 if with_attachment:
-                    reply = handler(query_payload(query), query_attachment(query))  # type: ignore[call-arg]
+                    reply = handler(payload, query_attachment(query))  # type: ignore[call-arg]
                 else:
-                    reply = handler(query_payload(query))
+                    reply = handler(payload)
             except InputError as exc:
                 log.warning("%s request refused: %s", name, exc)
                 reply_error(query, str(exc), exc.field)
@@ -438,6 +490,19 @@ def serve(
     thread = threading.Thread(target=loop, name=name, daemon=True)
     thread.start()
     return thread
+
+
+def serve_key(
+    session: zenoh.Session,
+    key: str,
+    handler: Callable[[bytes | None], bytes],
+    encoding: str,
+    name: str,
+    max_bytes: int = MAX_MESSAGE_BYTES,
+) -> threading.Thread:
+    """:func:`serve` on a new FifoChannel queryable of ``key``."""
+    queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(16))
+    return serve(queryable, handler, encoding, name, max_bytes=max_bytes)
 
 
 # --- running until told to stop ------------------------------------------------------------

@@ -30,11 +30,19 @@ from shared.bus import (
     open_session_or_fail,
     query_payload,
     reply_error,
+    sample_bytes,
     serve,
     shutdown_on_signals,
 )
 from shared.errors import InputError
-from shared.messages import ENCODING_JOINTS, ENCODING_JSON, ENCODING_PNG
+from shared.messages import (
+    ENCODING_JOINTS,
+    ENCODING_JSON,
+    ENCODING_PNG,
+    JointTarget,
+    MessageError,
+    StepRequest,
+)
 from shared.messages.physics import decode_attachment, is_frame
 from shared.settings import BusSettings, load_or_fail
 
@@ -91,6 +99,7 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
                     encoding,
                     f"physics-{op}",
                     with_attachment=attachment,
+                    max_bytes=StepRequest.max_bytes if op == "step" else JointTarget.max_bytes,
                 )
                 for op, (handler, encoding, attachment) in handlers.items()
             ]
@@ -128,7 +137,12 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
 def _on_target(core: PhysicsCore, sample: zenoh.Sample) -> None:
     raw = sample.attachment.to_bytes() if sample.attachment is not None else None
     lease, seq = decode_attachment(raw)
-    core.on_target(sample.payload.to_bytes(), lease=lease, seq=seq)
+    try:  # an oversized payload is refused by its size, unread
+        payload = sample_bytes(sample, JointTarget.max_bytes)
+    except MessageError as exc:
+        core.reject("target", str(exc))
+        return
+    core.on_target(payload, lease=lease, seq=seq)
 
 
 def _serve_renders(session: zenoh.Session, core: PhysicsCore, limit: int) -> threading.Thread:

@@ -148,7 +148,9 @@ def test_a_user_without_the_right_cannot_drive_the_hand(secured, system):
         mark = system["physics"].mark()
         for _ in range(20):
             op.put(keys.hand_target(), encode_joints(wanted))
-        with pytest.raises(BusError, match="no reply"):  # dropped by the router, not answered
+        with pytest.raises(
+            BusError, match="without a reply"
+        ):  # dropped by the router, not answered
             query(op, keys.physics_reset(), ResetRequest(cap_radius_cm=3.0).encode(), timeout_s=2)
         np.testing.assert_array_equal(_target(op), before)
         # the same target from the controller arrives: the rule, not the wiring, stopped it
