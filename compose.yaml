@@ -64,13 +64,15 @@ services:
     secrets:
       - source: bus_password_store
         target: bus_password
+      - store_token
     environment:
       <<: *service-env
       MM_BUS_USERNAME: store
       MM_STORE_HOST: 0.0.0.0
       MM_STORE_PORT: "8070"
       MM_STORE_DATABASE_URL: postgresql+psycopg://manifolds:manifolds@postgres:5432/manifolds
-      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+      # Writes need this token (docs/store.md); there is no blank default.
+      MM_STORE_TOKEN_FILE: /run/secrets/store_token
     ports:
       - "${MM_BIND_ADDRESS:-127.0.0.1}:8070:8070"
     depends_on:
@@ -147,10 +149,11 @@ services:
     secrets:
       - source: bus_password_trainer
         target: bus_password
+      - store_token  # the trainer uploads
     environment:
       <<: *service-env
       MM_BUS_USERNAME: trainer
-      MM_STORE_TOKEN: ${MM_STORE_TOKEN:-}
+      MM_STORE_TOKEN_FILE: /run/secrets/store_token
       MM_DATA_DIR: /data  # `dataset` names in train requests are read from here
     volumes:
       - demos:/data:ro
@@ -206,6 +209,10 @@ volumes:
 
 # `manifolds secure credentials` writes these (MM_SECRETS_DIR to keep them elsewhere).
 secrets:
+  # The store's write token (the store and the trainer; no blank default): one line, e.g.
+  #   python -c "import secrets; print(secrets.token_hex(32))" > secrets/store_token.txt
+  store_token:
+    file: ${MM_SECRETS_DIR:-./secrets}/store_token.txt
   bus_users:
     file: ${MM_SECRETS_DIR:-./secrets}/bus_users.txt
   bus_password_store:

@@ -15,6 +15,7 @@ Example:
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 from collections.abc import Iterable, Sequence
@@ -109,18 +110,35 @@ def render_postures(
     cap_radius_cm: float = 1.5,
     camera: str = "closeup",
     size: tuple[int, int] = (320, 240),
+    shadows: bool = False,
 ) -> list[np.ndarray]:
     """Draw each (24,) posture of ``postures`` (n, 24) with a cap of the given radius.
 
     This is what the paper's Fig. 4 shows (a posture grid drawn with one
     reference cap, r = 1.5 cm). Returns a list of RGB arrays (height, width, 3).
+    Shadows are off by default: several times faster with a headless machine's
+    software GL, and a posture thumbnail is as clear without them.
     """
     q = np.asarray(postures, dtype=np.float64)
     if q.ndim == 1:
         q = q[None, :]
-    scene = sc.build_scene(sc.SceneParams(cap_radius_cm=cap_radius_cm))
+    scene = _scene(float(cap_radius_cm))
+    data = mujoco.MjData(scene.model)
     with SceneRenderer(scene, size) as renderer:
-        return [renderer.render_posture(row, camera) for row in q]
+        renderer.set_shadows(shadows)
+        frames = []
+        for row in q:
+            sc.set_posture(scene, data, row)
+            mujoco.mj_forward(scene.model, data)
+            frames.append(renderer.render(data, camera))
+        return frames
+
+
+@functools.lru_cache(maxsize=4)
+def _scene(cap_radius_cm: float) -> sc.Scene:
+    """The compiled scene of a cap radius, built once per process (seconds on a busy
+    machine; the model is only read when drawing, the posture lives in the MjData)."""
+    return sc.build_scene(sc.SceneParams(cap_radius_cm=cap_radius_cm))
 
 
 def to_png(frame: np.ndarray) -> bytes:

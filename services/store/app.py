@@ -17,6 +17,7 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy.exc import SQLAlchemyError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -24,7 +25,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from services.store import compute, crud, figures
 from services.store.api.routes import figures as figure_routes
 from services.store.api.routes import health, manifolds, operations, pages
-from services.store.db import create_db_engine, upgrade
+from services.store.db import create_db_engine, database_identity, upgrade
+from services.store.schemas import CorruptData
 from services.store.settings import StoreSettings, get_settings
 from services.store.state import StoreState
 from shared.liveview.http import live_router
@@ -53,7 +55,9 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
                 from shared.bus import open_session
 
                 session = own_bus = open_session()
-            app.state.store = StoreState(settings=settings, engine=engine, bus=session)
+            app.state.store = StoreState(
+                settings=settings, engine=engine, bus=session, identity=_identity(engine)
+            )
             log.info(
                 "store on %s (bus %s)",
                 engine.url.render_as_string(hide_password=True),
@@ -91,6 +95,17 @@ def create_app(settings: StoreSettings | None = None, *, bus: Any | None = None)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     _install_openapi(app, with_auth=settings.token_value is not None)
     return app
+
+
+def _identity(engine: Any) -> tuple | None:
+    """The database's identity at start-up (``/healthz`` and writes compare against it)."""
+    try:
+        with engine.connect():  # a new SQLite file exists once connected
+            pass
+        return database_identity(engine)
+    except Exception as exc:  # noqa: BLE001 - not fatal here: /healthz reports it
+        log.warning("cannot identify the database at start-up: %s", exc)
+        return None
 
 
 # --- errors -----------------------------------------------------------------------
@@ -137,12 +152,26 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_503_SERVICE_UNAVAILABLE)
 
     @app.exception_handler(crud.CorruptArrayError)
-    async def corrupt(_request: Request, exc: crud.CorruptArrayError) -> JSONResponse:
-        log.error("%s", exc)
-        return JSONResponse(
-            {"detail": f"corrupted data, not served: {exc}"},
-            status_code=status.HTTP_500_INTERNAL_SERVER_ERROR,
+    async def corrupt(request: Request, exc: crud.CorruptArrayError) -> JSONResponse:
+        log.error("corrupt: %s %s: %s", request.method, request.url.path, exc)
+        body = CorruptData(
+            detail=f"corrupted data, not served: {exc}",
+            error="corrupted_data",
+            name=exc.name,
+            version=exc.version,
+            array=exc.array,
         )
+        return JSONResponse(body.model_dump(), status_code=status.HTTP_500_INTERNAL_SERVER_ERROR)
+
+    @app.exception_handler(SQLAlchemyError)
+    async def database_error(request: Request, exc: SQLAlchemyError) -> JSONResponse:
+        # A malformed database file or a lost server: one line in the log, a JSON answer.
+        first = str(getattr(exc, "orig", None) or exc).splitlines()[0][:200]
+        log.error("database error: %s %s: %s: %s", request.method, request.url.path,
+                  type(exc).__name__, first)  # fmt: skip
+        body = CorruptData(detail=f"database error: {type(exc).__name__}: {first}",
+                           error="database_error")  # fmt: skip
+        return JSONResponse(body.model_dump(), status_code=status.HTTP_500_INTERNAL_SERVER_ERROR)
 
 
 # --- OpenAPI ---------------------------------------------------------------------------
@@ -157,6 +186,7 @@ def _install_openapi(app: FastAPI, *, with_auth: bool) -> None:
                 description=app.description,
                 routes=app.routes,
             )
+            _add_links(schema)
             if not with_auth:
                 schema.get("components", {}).pop("securitySchemes", None)
                 for item in schema.get("paths", {}).values():
@@ -167,6 +197,57 @@ def _install_openapi(app: FastAPI, *, with_auth: bool) -> None:
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+#: Operations on one version, reached from an answer that names it (OpenAPI links, so
+#: that clients and schemathesis' stateful phase can follow create -> read/compute/figures).
+VERSION_OPERATIONS = {
+    "GetVersion": ("GET", "/manifolds/{name}"),
+    "GetDocument": ("GET", "/manifolds/{name}/document"),
+    "Evaluate": ("POST", "/manifolds/{name}/evaluate"),
+    "Project": ("POST", "/manifolds/{name}/project"),
+    "Trajectory": ("GET", "/manifolds/{name}/trajectory"),
+    "LatentFigure": ("GET", "/manifolds/{name}/figures/latent.png"),
+    "GridFigure": ("GET", "/manifolds/{name}/figures/grid.png"),
+}
+DELETE_VERSION = ("DELETE", "/manifolds/{name}/versions/{version}")
+
+
+def _add_links(schema: dict[str, Any]) -> None:
+    """Links from the answers that name a version to every operation on it."""
+    paths = schema.get("paths", {})
+
+    def op_id(method: str, path: str) -> str | None:
+        return paths.get(path, {}).get(method.lower(), {}).get("operationId")
+
+    def links(pointer: str, *, delete: bool) -> dict[str, Any]:
+        name, version = f"$response.body#{pointer}/name", f"$response.body#{pointer}/version"
+        out = {}
+        for link, (method, path) in VERSION_OPERATIONS.items():
+            if (target := op_id(method, path)) is not None:
+                out[link] = {
+                    "operationId": target,
+                    "parameters": {"path.name": name, "query.version": version},
+                    "description": f"{method} {path} of the version in this answer",
+                }
+        if delete and (target := op_id(*DELETE_VERSION)) is not None:
+            out["DeleteVersion"] = {
+                "operationId": target,
+                "parameters": {"path.name": name, "path.version": version},
+                "description": "delete the version in this answer",
+            }
+        return out
+
+    sources = {
+        ("post", "/manifolds"): [("201", "", True), ("200", "", True)],
+        ("get", "/manifolds"): [("200", "/items/0", False)],
+        ("get", "/manifolds/{name}"): [("200", "", False)],
+    }
+    for (method, path), answers in sources.items():
+        responses = paths.get(path, {}).get(method, {}).get("responses", {})
+        for code, pointer, delete in answers:
+            if code in responses:
+                responses[code]["links"] = links(pointer, delete=delete)
 
 
 # --- request size ---------------------------------------------------------------------

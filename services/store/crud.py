@@ -17,6 +17,7 @@ import numpy as np
 from sqlalchemy import func, select, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from services.store.models import Manifold, ManifoldVersion, VersionArray, utcnow
@@ -30,6 +31,19 @@ ROLES = ("latent", "postures")
 
 class CorruptArrayError(OperationError):
     """A stored array fails its checksum, or its dtype or shape is not the version's."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        name: str | None = None,
+        version: int | None = None,
+        array: str | None = None,
+    ):
+        super().__init__(message)
+        self.name = name
+        self.version = version
+        self.array = array
 
 
 @dataclass(frozen=True)
@@ -50,6 +64,11 @@ def checksum(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def array_checksum(array: np.ndarray) -> str:
+    """SHA-256 of an array's bytes as the store writes them (little-endian float64)."""
+    return checksum(np.ascontiguousarray(array, dtype=ARRAY_DTYPE).tobytes())
+
+
 def encode_array(role: str, array: np.ndarray) -> VersionArray:
     arr = np.ascontiguousarray(array, dtype=ARRAY_DTYPE)
     data = arr.tobytes()
@@ -67,10 +86,11 @@ def decode_array(
     so without it a recorded shape of the same size (transposed, say) would go unnoticed.
     """
     data = bytes(row.data)
-    if checksum(data) != row.sha256:
+    actual = checksum(data)
+    if actual != row.sha256:
         raise CorruptArrayError(
             f"stored array {row.role!r} of {where} fails its SHA-256 checksum "
-            f"(expected {row.sha256[:12]}..., got {checksum(data)[:12]}...): the data is corrupted"
+            f"(expected {row.sha256[:12]}..., got {actual[:12]}...): the data is corrupted"
         )
     if row.dtype != ARRAY_DTYPE.str:  # every array is written as <f8: another would misread it
         raise CorruptArrayError(
@@ -121,12 +141,71 @@ def _next_version_number(session: Session, *, name: str) -> tuple[int, int]:
     return int(manifold_id), int(number)
 
 
+class IdempotencyConflict(OperationError):
+    """An Idempotency-Key already names a version uploaded with a different body (-> 409)."""
+
+
+@dataclass(frozen=True)
+class Upload:
+    """What ``create_version`` did: the version, and False when a retry found it stored."""
+
+    row: ManifoldVersion
+    created: bool
+
+
+def find_by_key(session: Session, *, name: str, key: str) -> ManifoldVersion | None:
+    stmt = (
+        select(ManifoldVersion)
+        .join(Manifold)
+        .where(Manifold.name == name, ManifoldVersion.idempotency_key == key)
+    )
+    return session.scalars(stmt).first()
+
+
+def _replay(session: Session, *, name: str, key: str, request_sha256: str | None) -> Upload:
+    """The version stored under ``key`` (the transaction that found it is rolled back)."""
+    session.rollback()
+    row = find_by_key(session, name=name, key=key)
+    if row is None:  # deleted meanwhile: cannot happen under the manifold's lock; say so
+        raise IdempotencyConflict(f"Idempotency-Key {key!r} of {name!r}: version vanished")
+    if request_sha256 is not None and row.request_sha256 not in (None, request_sha256):
+        raise IdempotencyConflict(
+            f"Idempotency-Key {key!r} already stored version {row.version} of {name!r} "
+            "with a different request body: use a new key for a new upload"
+        )
+    return Upload(row=row, created=False)
+
+
 def create_version(
     session: Session, *, name: str, new: NewVersion, commit_delay_s: float = 0.0
 ) -> ManifoldVersion:
     """Store a new immutable version of ``name`` (created if new) and commit it."""
+    return upload_version(session, name=name, new=new, commit_delay_s=commit_delay_s).row
+
+
+def upload_version(
+    session: Session,
+    *,
+    name: str,
+    new: NewVersion,
+    idempotency_key: str | None = None,
+    request_sha256: str | None = None,
+    commit_delay_s: float = 0.0,
+) -> Upload:
+    """Store a new immutable version of ``name`` (created if new) and commit it.
+
+    With ``idempotency_key``, an upload that finds a version stored under the same key
+    (a retry of an upload whose answer was lost) creates nothing and returns that version.
+    The lookup runs after the manifold's lock is taken, so a retry that races the
+    original waits for its commit and then finds it; the unique index backs this up.
+    """
     try:
         manifold_id, number = _next_version_number(session, name=name)
+        if (
+            idempotency_key is not None
+            and find_by_key(session, name=name, key=idempotency_key) is not None
+        ):
+            return _replay(session, name=name, key=idempotency_key, request_sha256=request_sha256)
         row = ManifoldVersion(
             manifold_id=manifold_id,
             version=number,
@@ -139,6 +218,8 @@ def create_version(
             n_samples=int(new.latent.shape[0]),
             latent_dim=int(new.latent.shape[1]),
             posture_dim=int(new.postures.shape[1]),
+            idempotency_key=idempotency_key,
+            request_sha256=request_sha256 if idempotency_key is not None else None,
             arrays=[encode_array("latent", new.latent), encode_array("postures", new.postures)],
         )
         session.add(row)
@@ -153,11 +234,16 @@ def create_version(
             )
             time.sleep(commit_delay_s)
         session.commit()
+    except IntegrityError:
+        if idempotency_key is None:
+            session.rollback()
+            raise
+        return _replay(session, name=name, key=idempotency_key, request_sha256=request_sha256)
     except BaseException:
         session.rollback()
         raise
     session.refresh(row)
-    return row
+    return Upload(row=row, created=True)
 
 
 def delete_version(session: Session, *, name: str, version: int) -> bool:
@@ -233,17 +319,37 @@ def count_manifolds(session: Session) -> int:
 
 def load_arrays(session: Session, *, row: ManifoldVersion) -> dict[str, np.ndarray]:
     """``{"latent": (n, q), "postures": (n, D)}``, checksums verified (CorruptArrayError)."""
+    return load_verified(session, row=row)[0]
+
+
+def load_verified(
+    session: Session, *, row: ManifoldVersion
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """(arrays, their SHA-256 as just computed from the bytes read and checked against the
+    stored ones); CorruptArrayError when an array is missing or does not check."""
     stmt = select(VersionArray).where(VersionArray.version_id == row.id)
     found = {a.role: a for a in session.scalars(stmt)}
-    where = f"manifold {row.manifold.name!r} version {row.version}"
+    name, number = row.manifold.name, row.version
+    where = f"manifold {name!r} version {number}"
     missing = [role for role in ROLES if role not in found]
     if missing:
-        raise CorruptArrayError(f"{where} has no stored {', '.join(missing)} array")
+        raise CorruptArrayError(
+            f"{where} has no stored {', '.join(missing)} array",
+            name=name,
+            version=number,
+            array=missing[0],
+        )
     shapes = {
         "latent": (row.n_samples, row.latent_dim),
         "postures": (row.n_samples, row.posture_dim),
     }
-    return {role: decode_array(found[role], where=where, expected=shapes[role]) for role in ROLES}
+    arrays = {}
+    for role in ROLES:
+        try:
+            arrays[role] = decode_array(found[role], where=where, expected=shapes[role])
+        except CorruptArrayError as exc:
+            raise CorruptArrayError(str(exc), name=name, version=number, array=role) from None
+    return arrays, {role: found[role].sha256 for role in ROLES}
 
 
 def checksums(session: Session, *, row: ManifoldVersion) -> dict[str, str]:

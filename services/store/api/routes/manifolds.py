@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Query, Request, Response, status
+from fastapi import APIRouter, Header, HTTPException, Path, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from services.store import compute, crud
@@ -17,6 +17,7 @@ from services.store.api.common import (
     WRITE,
     NamePath,
     VersionQuery,
+    error,
     version_or_404,
 )
 from services.store.api.deps import SessionDep, SettingsDep, StateDep, Writer
@@ -70,17 +71,45 @@ def list_manifolds(
     )
 
 
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,127}$",
+        description="a key of the client's choosing (a UUID, say), stored with the version "
+        "and unique per manifold name: an upload retried with the same key and body gets "
+        "the version stored the first time (200) instead of a second one",
+        examples=["2f1c6a0e-5d3b-4c1e-9a7e-0b8f3d2c1a90"],
+    ),
+]
+
+
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
     response_model=ManifoldCreated,
-    responses={**WRITE, **BODY},
+    responses={
+        200: {
+            "model": ManifoldCreated,
+            "description": "a retry: the version already stored under this Idempotency-Key "
+            "(header `Idempotent-Replayed: true`); nothing new is stored",
+        },
+        409: error("this Idempotency-Key already stored a version with a different body"),
+        **WRITE,
+        **BODY,
+    },
     dependencies=[Writer],
 )
 def upload(
-    body: ManifoldCreate, session: SessionDep, state: StateDep, settings: SettingsDep
+    body: ManifoldCreate,
+    session: SessionDep,
+    state: StateDep,
+    settings: SettingsDep,
+    response: Response,
+    idempotency_key: IdempotencyKey = None,
 ) -> ManifoldCreated:
     """Store a fitted model as the next version of ``name`` and announce it on Zenoh."""
+    state.require_database()
     try:
         parsed = compute.parse_model_document(
             body.model.model_dump(exclude_unset=True), max_samples=settings.max_samples
@@ -97,12 +126,27 @@ def upload(
         latent=parsed.latent,
         postures=parsed.postures,
     )
-    row = crud.create_version(
-        session, name=body.name, new=new, commit_delay_s=settings.test_commit_delay_s
-    )
-    log.info("stored %s v%d (%d samples)", body.name, row.version, row.n_samples)
-    state.models.get_or_build((body.name, row.version), lambda: parsed.loaded)
-    state.announce(row)
+    try:
+        done = crud.upload_version(
+            session,
+            name=body.name,
+            new=new,
+            idempotency_key=idempotency_key,
+            request_sha256=crud.checksum(body.model_dump_json().encode()),
+            commit_delay_s=settings.test_commit_delay_s,
+        )
+    except crud.IdempotencyConflict as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    row = done.row
+    if done.created:
+        log.info("stored %s v%d (%d samples)", body.name, row.version, row.n_samples)
+        state.remember(body.name, row.version, parsed.loaded)
+        state.announce(row)
+    else:
+        log.info("upload retried with Idempotency-Key %s: %s v%d", idempotency_key, body.name,
+                 row.version)  # fmt: skip
+        response.status_code = status.HTTP_200_OK
+        response.headers["Idempotent-Replayed"] = "true"
     return ManifoldCreated(
         name=body.name,
         version=row.version,
@@ -162,8 +206,7 @@ def get_manifold(
             media_type=OCTET,
             headers={"Content-Disposition": f'attachment; filename="{name}-v{row.version}.npz"'},
         )
-    stored = crud.load_arrays(session, row=row)  # checksums verified on every read
-    loaded = state.model_for(session, row)
+    stored, loaded = state.verified(session, row)  # checksums verified on every read
     lo, hi = compute.latent_extent(loaded.ukr)
     versions = crud.list_version_numbers(session, manifold_id=row.manifold_id)
     return ManifoldDetail(
@@ -214,6 +257,7 @@ def delete_version(
     state: StateDep,
 ) -> VersionDeleted:
     """Delete one version; its number is never given to another upload."""
+    state.require_database()
     if not crud.delete_version(session, name=name, version=version):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no version {version} of manifold {name!r}")
     state.forget(name, version)
