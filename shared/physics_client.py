@@ -196,18 +196,24 @@ class PhysicsClient:
 
 
 class LeaseKeeper:
-    """Holds the lease for a client whose targets come from a callback (the ROS 2 bridge):
-    ``want()`` (cheap, never blocks: call it per command) asks for the hand; a thread
-    acquires it (retrying each ``retry_s`` while another client holds it) and gives it
-    back after ``idle_s`` without commands. Targets carry ``attachment``; the physics
-    renews the lease with each one it accepts."""
+    """Holds the lease for a client whose targets come from a callback (the ROS 2 bridge).
+
+    ``want()`` is called per command, from a thread that may block briefly (a receive
+    loop, not a Zenoh callback): without the hand it asks for it at once, so the command
+    it precedes already carries the token (a target sent beside the grant would arrive
+    as a stranger's and be dropped); while another client holds the hand it asks again at
+    most every ``retry_s``. A thread gives the hand back after ``idle_s`` without
+    commands. Targets carry ``attachment``; the physics renews the lease with each one
+    it accepts."""
 
     def __init__(
         self, client: PhysicsClient, holder: str, idle_s: float = 2.0, retry_s: float = 1.0
     ) -> None:
         self.client, self.holder, self.idle_s, self.retry_s = client, holder, idle_s, retry_s
         self._last_want: float | None = None
-        self._wake = threading.Event()
+        self._next_try = 0.0
+        self._busy_logged = False
+        self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="lease-keeper", daemon=True)
         self._thread.start()
@@ -217,35 +223,38 @@ class LeaseKeeper:
         return self.client.attachment
 
     def want(self) -> None:
-        self._last_want = time.monotonic()
-        if self.client.lease_token is None:
-            self._wake.set()
-
-    def _loop(self) -> None:
-        busy_logged = False
-        while not self._stop.is_set():
-            self._wake.wait(self.retry_s)
-            self._wake.clear()
-            last = self._last_want
-            idle = last is None or time.monotonic() - last > self.idle_s
+        now = time.monotonic()
+        self._last_want = now
+        if self.client.lease_token is not None or now < self._next_try:
+            return
+        with self._lock:
+            if self.client.lease_token is not None:
+                return
+            self._next_try = now + self.retry_s
             try:
-                if self.client.lease_token is None and not idle:
-                    self.client.acquire(self.holder, ttl_s=self.idle_s + self.retry_s)
-                    log.info("%s holds the hand %s", self.holder, self.client.hand)
-                    busy_logged = False
-                elif self.client.lease_token is not None and idle:
-                    self.client.release()
+                self.client.acquire(self.holder, ttl_s=self.idle_s + self.retry_s)
             except bus.BusError as exc:
-                if not busy_logged:  # once per busy spell, not per retry
+                if not self._busy_logged:  # once per busy spell, not per retry
                     log.warning("%s: %s (its targets are dropped until it is free)",
                                 self.holder, exc)  # fmt: skip
-                    busy_logged = True
+                    self._busy_logged = True
+                return
+            log.info("%s holds the hand %s", self.holder, self.client.hand)
+            self._busy_logged = False
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.retry_s):
+            last = self._last_want
+            if last is None or time.monotonic() - last <= self.idle_s:
+                continue
+            with self._lock:
+                self.client.release()  # a no-op without the hand; never raises
 
     def close(self) -> None:
         self._stop.set()
-        self._wake.set()
         self._thread.join(timeout=5)
-        self.client.release()
+        with self._lock:
+            self.client.release()
 
 
 __all__ = ["LeaseKeeper", "PhysicsClient"]

@@ -161,25 +161,30 @@ def _serve_renders(session: zenoh.Session, core: PhysicsCore, limit: int) -> thr
         waiting.put(query)
 
     def answer(query: zenoh.Query) -> None:
+        png = error = field = None
         try:
             png = core.handle_render(query_payload(query))
         except InputError as exc:
-            reply_error(query, str(exc), exc.field)
+            error, field = str(exc), exc.field
         except Exception as exc:  # noqa: BLE001 - reply, log, keep serving
             log.exception("render failed")
-            reply_error(query, f"{type(exc).__name__}: {exc}")
-        else:
-            query.reply(query.key_expr, png, encoding=zenoh.Encoding(ENCODING_PNG))
+            error = f"{type(exc).__name__}: {exc}"
+        finally:
+            # The slot is free before the reply leaves: a client that asks again once
+            # answered finds room (not "busy" behind its own finished render).
+            slots.release()
+        try:
+            if error is not None:
+                reply_error(query, error, field)
+            else:
+                query.reply(query.key_expr, png, encoding=zenoh.Encoding(ENCODING_PNG))
         finally:
             query.drop()
 
     def loop() -> None:
         try:
             while (query := waiting.get()) is not None:
-                try:
-                    answer(query)
-                finally:
-                    slots.release()
+                answer(query)
         finally:
             core.close_renderer()
 

@@ -104,8 +104,14 @@ def test_up_probes_roundtrip_and_kill(launched):
         up.wait_for_line("probe-1 restarted (pid", 5)
         (new_pid,) = _pids_with("services.probe --instance probe-1")
         assert new_pid != pid
-        remaining = {(p.service, p.instance) for p in live_participants(session)}
-        assert {("probe", "probe-1"), ("probe", "probe-2")} <= remaining
+        # The liveliness query may answer from the router's state a moment behind the
+        # subscriber that saw the token come back: ask until it agrees, within a deadline.
+        deadline = time.monotonic() + 10
+        while True:
+            remaining = {(p.service, p.instance) for p in live_participants(session)}
+            if {("probe", "probe-1"), ("probe", "probe-2")} <= remaining:
+                break
+            assert time.monotonic() < deadline, f"probes alive by query: {sorted(remaining)}"
 
         # the restarted probe serves again
         got.clear()

@@ -97,7 +97,11 @@ def test_imported_replayed_published_and_trained(system, router_endpoint: str) -
         ({"source": "dapg", "task": door.TASK, "dapg": "missing.npz"}, "dapg", "cannot read"),
         ({"source": "dapg", "task": door.TASK, "replay": True}, None, "replay needs hand"),
         ({"source": "dapg"}, "task", "no vendored demonstrations"),
-        ({"source": "dapg", "task": door.TASK, "replay": True, "hand": "nobody"}, None, "no reply"),
+        (
+            {"source": "dapg", "task": door.TASK, "replay": True, "hand": "nobody"},
+            None,
+            "without a reply",
+        ),
     ],
     ids=["traversal", "missing-file", "replay-without-hand", "cap-task", "no-such-physics"],
 )
