@@ -8,6 +8,8 @@ controller's in-process runners step it directly.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import logging
 import threading
@@ -48,6 +50,21 @@ _scenes: OrderedDict[sc.SceneParams, sc.Scene] = OrderedDict()
 _scenes_lock = threading.Lock()
 
 
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (None elsewhere). With a new scene per reset (random radii:
+    the cache misses every time) the freed models stayed as fragmented heap: the
+    physics service grew 139 -> 371 MB over 177 resets in a 30-minute soak; trimming
+    after each compile keeps it flat (bench/soak.py, docs/physics.md)."""
+    name = ctypes.util.find_library("c")
+    try:
+        return ctypes.CDLL(name).malloc_trim if name else None
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
 def cached_scene(params: sc.SceneParams) -> sc.Scene:
     """The compiled scene of ``params`` (its ``params`` carry the seed asked for)."""
     key = dataclasses.replace(params, seed=None)
@@ -61,6 +78,8 @@ def cached_scene(params: sc.SceneParams) -> sc.Scene:
             _scenes[key] = scene
             while len(_scenes) > SCENE_CACHE_SIZE:
                 _scenes.popitem(last=False)
+        if _TRIM is not None:  # the compile's scratch (and an evicted model) back to the OS
+            _TRIM(0)
     return dataclasses.replace(scene, params=params)
 
 

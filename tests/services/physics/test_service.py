@@ -297,6 +297,29 @@ def test_memory_is_bounded_across_resets(realtime: Proc, session: zenoh.Session)
 RESET_RSS_BOUND_MB = 4.0  # main grew ~8-18 MB per 150 resets here; now ~0.1
 
 
+def test_memory_is_bounded_across_resets_to_new_scenes(
+    realtime: Proc, session: zenoh.Session
+) -> None:
+    """Every reset a radius never seen, as in the soak (random radii: the scene cache
+    misses each time; there the service grew 139 -> 371 MB over 177 resets and turns
+    before freed models were trimmed). This shorter run is a guard, not the soak: once
+    the cache is full, RSS stays within NEW_SCENE_RSS_BOUND_MB."""
+    radii = iter(np.linspace(1.4, 3.6, 60))
+
+    def resets(n: int) -> None:
+        for _ in range(n):
+            _json(session, keys.physics_reset(), {"cap_radius_cm": float(next(radii))})
+
+    resets(12)  # the cache full (8 scenes) and evicting
+    before = _rss_mb(realtime.proc.pid)
+    resets(48)
+    growth = _rss_mb(realtime.proc.pid) - before
+    assert growth < NEW_SCENE_RSS_BOUND_MB, f"RSS grew {growth:.1f} MB over 48 new scenes"
+
+
+NEW_SCENE_RSS_BOUND_MB = 24.0  # 8 cached scenes are ~150 MB; one more would be ~19
+
+
 def _rss_mb(pid: int) -> float:
     with open(f"/proc/{pid}/status") as f:
         for line in f:
