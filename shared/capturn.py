@@ -27,6 +27,7 @@ from functools import lru_cache
 
 import mujoco
 import numpy as np
+from scipy.linalg import lapack
 
 from shared import hand_model as hm
 from shared import scene as sc
@@ -209,21 +210,7 @@ class FingertipIK:
         self.scene = scene
         self.model = scene.model
         self.data = mujoco.MjData(self.model)
-        k = hm.DISTAL_COUPLING
-        self._vars: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
-        for tip in FINGERS:
-            prefix = tip.upper()
-            names = [n for n in hm.JOINT_NAMES if n.startswith(prefix)]
-            variables = []
-            for name in names:
-                if name.endswith("J0") and tip != "th":
-                    continue  # driven by J1
-                idx = hm.joint_index(name)
-                moves = [(idx, 1.0)]
-                if name.endswith("J1") and tip != "th":
-                    moves.append((hm.joint_index(f"{prefix}J0"), k))
-                variables.append((idx, moves))
-            self._vars[tip] = variables
+        self._fingers = {tip: _FingerVariables.of(scene, tip) for tip in FINGERS}
 
     def tip_positions(self, q: np.ndarray) -> dict[str, np.ndarray]:
         self.data.qpos[self.scene.joint_qpos] = q
@@ -239,43 +226,81 @@ class FingertipIK:
         tol: float = 1e-4,
     ) -> np.ndarray:
         """A posture (24,) putting each fingertip in ``goals`` as closely as the joints allow."""
+        # The arithmetic is the per-variable loop's, operation for operation (the same BLAS
+        # and LAPACK calls on the same memory layouts), so the postures, and the recorded
+        # datasets built on them, stay bit-identical; only the Python overhead went.
         q = hm.couple_distal(q0)
         m, d = self.model, self.data
         jac = np.zeros((3, m.nv))
         nominal = _nominal_posture()
+        regulariser = damping**2 * np.eye(3)
+        k = hm.DISTAL_COUPLING
+        fingers = [(goal, self._fingers[tip]) for tip, goal in goals.items()]
         for _ in range(iterations):
             d.qpos[self.scene.joint_qpos] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             worst = 0.0
-            for tip, goal in goals.items():
-                site = self.scene.tip_sites[tip]
-                err = goal - d.site_xpos[site]
-                worst = max(worst, float(np.linalg.norm(err)))
-                mujoco.mj_jacSite(m, d, jac, None, site)
-                variables = self._vars[tip]
-                cols = np.stack(
-                    [
-                        sum(w * jac[:, self.scene.joint_dof[i]] for i, w in moves)
-                        for _, moves in variables
-                    ],
-                    axis=1,
-                )
+            for goal, f in fingers:
+                err = goal - d.site_xpos[f.site]
+                worst = max(worst, math.sqrt(err @ err))
+                mujoco.mj_jacSite(m, d, jac, None, f.site)
+                cols = np.ascontiguousarray(jac[:, f.dofs])
+                cols[:, f.coupled] += k * jac[:, f.coupled_dofs]
                 # DLS step plus a weak pull towards the nominal posture in the null space.
-                jjt = cols @ cols.T + damping**2 * np.eye(3)
-                dx = cols.T @ np.linalg.solve(jjt, err)
-                pinv = cols.T @ np.linalg.solve(jjt, np.eye(3))
-                null = np.eye(len(variables)) - pinv @ cols
-                pull = np.array([nominal[i] - q[i] for i, _ in variables])
+                jjt = cols @ cols.T + regulariser
+                dx = cols.T @ lapack.dgesv(jjt, err)[2]
+                pinv = cols.T @ lapack.dgesv(jjt, _EYE3)[2]
+                null = f.eye - pinv @ cols
+                pull = nominal[f.joints] - q[f.joints]
                 dx = dx + 0.05 * null @ pull
-                step = np.clip(dx, -0.2, 0.2)
-                for (_, moves), delta in zip(variables, step, strict=True):
-                    for i, w in moves:
-                        q[i] += w * delta
+                step = np.minimum(np.maximum(dx, -0.2), 0.2)
+                q[f.joints] += step
+                q[f.coupled_joints] += k * step[f.coupled]
             q = hm.couple_distal(q)
             if worst < tol:
                 break
         return q
+
+
+_EYE3 = np.eye(3)
+
+
+@dataclass(frozen=True, eq=False)
+class _FingerVariables:
+    """One finger's IK variables: its joints (the wrist's and the little finger's are not
+    among them) with a coupled pair (J1, J0) as one variable moving both (J0 = k J1)."""
+
+    site: int
+    joints: np.ndarray  # the joint moved by each variable (J1 for a coupled pair)
+    dofs: np.ndarray  # their columns in the Jacobian
+    coupled: np.ndarray  # variables that also move a J0
+    coupled_joints: np.ndarray  # that J0
+    coupled_dofs: np.ndarray
+    eye: np.ndarray
+
+    @classmethod
+    def of(cls, scene: sc.Scene, tip: str) -> _FingerVariables:
+        prefix = tip.upper()
+        coupled_pair = tip != "th"  # the thumb's J0 is a variable of its own
+        joints = [
+            hm.joint_index(n)
+            for n in hm.JOINT_NAMES
+            if n.startswith(prefix) and not (coupled_pair and n.endswith("J0"))
+        ]
+        coupled = [
+            v for v, j in enumerate(joints) if coupled_pair and hm.JOINT_NAMES[j].endswith("J1")
+        ]
+        coupled_joints = [hm.joint_index(f"{prefix}J0") for _ in coupled]
+        return cls(
+            site=scene.tip_sites[tip],
+            joints=np.array(joints),
+            dofs=np.array([scene.joint_dof[j] for j in joints]),
+            coupled=np.array(coupled, dtype=int),
+            coupled_joints=np.array(coupled_joints, dtype=int),
+            coupled_dofs=np.array([scene.joint_dof[j] for j in coupled_joints], dtype=int),
+            eye=np.eye(len(joints)),
+        )
 
 
 @lru_cache(maxsize=1)
