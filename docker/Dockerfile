@@ -15,6 +15,9 @@ COPY pyproject.toml uv.lock README.md ./
 RUN uv sync --locked --no-dev --no-install-project
 COPY shared ./shared
 COPY services ./services
+# The vendored demonstrations (the door task learns from them): /app/data for imports from
+# /app, and inside the wheel (pyproject.toml) for the installed package.
+COPY data/dapg-door ./data/dapg-door
 RUN uv sync --locked --no-dev --no-editable
 
 FROM python:3.11-slim-bookworm AS runtime

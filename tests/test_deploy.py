@@ -99,3 +99,23 @@ def test_compose_workers_profile_scales_door_physics():
     assert "MM_BUS_INSTANCE=w$${HOSTNAME}" in script
     assert script.endswith("exec python -m services.physics")
     assert "healthcheck" in worker and "router" in worker["depends_on"]
+
+
+def test_the_wheel_carries_the_vendored_demonstrations(tmp_path):
+    """The image installs the project as a wheel (Dockerfile: uv sync --no-editable), where
+    the checkout's data/ is not: the door task's demonstrations must travel inside it."""
+    subprocess.run([str(BIN / "uv"), "build", "--wheel", "--out-dir", str(tmp_path / "dist")],
+                   cwd=REPO, capture_output=True, timeout=300, check=True)  # fmt: skip
+    (wheel,) = (tmp_path / "dist").glob("*.whl")
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "zipfile", "-e", str(wheel), str(site)], check=True)
+    code = (
+        "import shared.tasks.door_opening as d, numpy as np; "
+        "from shared.door_learning import VENDORED_FILE; "
+        "print(d.DEMONSTRATIONS_DIR); print(len(np.load(d.DEMONSTRATIONS_DIR / VENDORED_FILE).files))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120, env={"PYTHONPATH": str(site)})  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    where, n_arrays = out.stdout.split()
+    assert Path(where).is_relative_to(site) and int(n_arrays) > 0

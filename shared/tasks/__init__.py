@@ -19,8 +19,12 @@ import numpy as np
 
 from shared.errors import InputError
 
-#: the repository's vendored data (demonstrations of the tasks that have them)
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+#: the vendored data (demonstrations of the tasks that have them): the checkout's data/, or in
+#: an installed wheel (the Docker image) its copy packaged beside this module (pyproject.toml)
+_PACKAGED_DATA = Path(__file__).resolve().parent / "vendored"
+DATA_DIR = (
+    _PACKAGED_DATA if _PACKAGED_DATA.is_dir() else Path(__file__).resolve().parents[2] / "data"
+)
 
 # A target may overshoot a joint range a little (it is clamped); beyond this it is
 # treated as garbage and refused (e.g. random bytes that happen to have the right length).
