@@ -86,6 +86,22 @@ def router_config(settings: RouterSettings) -> zenoh.Config:
     return conf
 
 
+def describe_security(conf: zenoh.Config) -> str:
+    """What a router config secures, read back from the config Zenoh runs (the router's
+    start line says it, so a log shows whether a bus was secured)."""
+    dictionary = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file"))
+    acl = json.loads(conf.get_json("access_control"))
+    parts = [f"user/password authentication ({dictionary})" if dictionary else "no authentication"]
+    if acl.get("enabled"):
+        parts.append(
+            f"access control, default {acl.get('default_permission')}, "
+            f"{len(acl.get('policies') or [])} policies"
+        )
+    else:
+        parts.append("no access control")
+    return ", ".join(parts)
+
+
 _log_initialised = False
 
 

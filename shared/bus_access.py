@@ -251,3 +251,47 @@ def write_credentials(directory: Path, overwrite: bool = False) -> dict[str, Pat
         lines = "".join(f"{u}:{files[u].read_text().strip()}\n" for u in USERS)
         _write_private(dictionary, lines)
     return files
+
+
+# --- a secured bus on one machine (manifolds up --secure, manifolds demo --secure) ----------
+ROUTER_CONFIG_NAME = "router.json5"
+
+
+@dataclass(frozen=True)
+class LocalSecurity:
+    """Credentials for every user (made once) and the router's config, in one folder: what
+    a launcher on one machine needs to run its children each under its own user.
+
+    :class:`shared.supervisor.Supervisor` applies it to each child it starts (the router
+    gets ``MM_ROUTER_CONFIG``, a service its own ``MM_BUS_USERNAME`` / password file);
+    the launcher's own session logs in with :meth:`credentials`.
+    """
+
+    directory: Path
+    files: dict[str, Path]  # user -> password file
+    router_config: Path
+
+    @classmethod
+    def prepare(cls, directory: Path, written_by: str) -> LocalSecurity:
+        """Credentials in ``directory`` (existing ones kept) and the router config for them
+        (written anew: it follows shared/keys.py)."""
+        directory = Path(directory).resolve()
+        files = write_credentials(directory)
+        config = directory / ROUTER_CONFIG_NAME
+        rules = router_security(str(directory / DICTIONARY_NAME))
+        config.write_text(render_json5(rules, f"written by {written_by}"))
+        return cls(directory, files, config)
+
+    def credentials(self, user: str) -> dict[str, Any]:
+        """``user``'s login as :class:`shared.settings.BusSettings` fields."""
+        if user not in self.files:
+            raise ValueError(f"no bus user {user!r} (the users are in shared/bus_access.py)")
+        return {"username": user, "password_file": self.files[user]}
+
+    def env(self, user: str) -> dict[str, str]:
+        """``user``'s login as the environment of a child process."""
+        login = self.credentials(user)
+        return {"MM_BUS_USERNAME": user, "MM_BUS_PASSWORD_FILE": str(login["password_file"])}
+
+    def router_env(self) -> dict[str, str]:
+        return {"MM_ROUTER_CONFIG": str(self.router_config)}

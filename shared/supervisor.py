@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from shared.bus import wait_alive
+from shared.bus_access import LocalSecurity
 
 log = logging.getLogger("mm.supervisor")
 _PR_SET_PDEATHSIG = 1
@@ -88,15 +89,30 @@ class Supervisor:
 
     ``manifolds up`` and ``manifolds demo`` share it. ``stop_all`` stops the services
     in reverse start order and the router (a child with ``service=None`` named
-    ``router``) last, so services close their sessions cleanly.
+    ``router``) last, so services close their sessions cleanly. With ``security`` (a
+    secured bus) each child it starts logs in as its ``service`` and the router gets the
+    generated config.
     """
 
-    def __init__(self, env: dict[str, str] | None = None, logger: logging.Logger = log) -> None:
+    def __init__(
+        self,
+        env: dict[str, str] | None = None,
+        logger: logging.Logger = log,
+        security: LocalSecurity | None = None,
+    ) -> None:
         self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
         self.log = logger
+        self.security = security  # a secured bus: each child logs in as its service
         self.started: list[Child] = []
 
     def start(self, child: Child) -> Child:
+        if self.security is not None:
+            login = (
+                self.security.router_env()
+                if child.service is None
+                else self.security.env(child.service)
+            )
+            child.env = {**(child.env or {}), **login}
         child.start(self.env)
         self.started.append(child)
         return child

@@ -6,7 +6,13 @@ import argparse
 import ipaddress
 import logging
 
-from shared.bus import BusError, open_router, shutdown_on_signals
+from shared.bus import (
+    BusError,
+    describe_security,
+    open_router,
+    router_config,
+    shutdown_on_signals,
+)
 from shared.settings import RouterSettings, load
 
 HELP = "run the Zenoh router every service connects to (MM_ROUTER_LISTEN)"
@@ -57,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
             return 2
         with session:
             log.info("router listening on %s", ",".join(settings.listen))
+            if settings.config is not None:
+                log.info(
+                    "secured bus (MM_ROUTER_CONFIG=%s): %s",
+                    settings.config,
+                    describe_security(router_config(settings)),
+                )
             # Flushed on its own line so launchers and tests can wait for it.
             print(f"router ready {','.join(settings.listen)}", flush=True)
             stop.wait()

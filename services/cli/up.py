@@ -102,35 +102,16 @@ def _children(args: argparse.Namespace) -> list[Child]:
     return children
 
 
-def _secure(args: argparse.Namespace, children: list[Child], router: Child | None) -> BusSettings:
-    """Credentials for every child (its own user) and the router's config; the launcher's
-    own session is the operator's."""
-    directory: Path = args.secure_dir
-    files = bus_access.write_credentials(directory)
-    for child in children:
-        user = child.service or ""
-        if user not in files:
-            raise SystemExit(f"error: no bus user for {child.name} (shared/bus_access.py)")
-        child.env = {
-            **(child.env or {}),
-            "MM_BUS_USERNAME": user,
-            "MM_BUS_PASSWORD_FILE": str(files[user].resolve()),
-        }
-    if router is not None:
-        config = directory / "router.json5"
-        dictionary = str((directory / bus_access.DICTIONARY_NAME).resolve())
-        text = bus_access.render_json5(
-            bus_access.router_security(dictionary), "written by manifolds up --secure"
-        )
-        config.write_text(text)
-        router.env = {"MM_ROUTER_CONFIG": str(config.resolve())}
+def _secure(directory: Path) -> bus_access.LocalSecurity:
+    """Credentials for every user and the router's config in ``directory``."""
+    security = bus_access.LocalSecurity.prepare(directory, "manifolds up --secure")
     log.info(
         "secured bus: credentials in %s/; for the CLI: MM_BUS_USERNAME=evaluation "
         "MM_BUS_PASSWORD_FILE=%s",
         directory,
-        files["evaluation"],
+        security.files["evaluation"],
     )
-    return load(BusSettings, username="operator", password_file=files["operator"].resolve())
+    return security
 
 
 def run(args: argparse.Namespace) -> int:
@@ -141,10 +122,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_router:
         router = Child("router", [sys.executable, "-m", "services.cli.router"], restart=True)
         router.ready_marker = "router ready"
-    if args.secure:
-        bus = _secure(args, children, router)
+    security = _secure(args.secure_dir) if args.secure else None
+    if security is not None:  # each child logs in as itself (the Supervisor), we as operator
+        bus = load(BusSettings, **security.credentials("operator"))
     t0 = time.monotonic()
-    supervisor = Supervisor()
+    supervisor = Supervisor(security=security)
     with shutdown_on_signals() as stop:
         try:
             if router is not None:

@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "--quick: cap-turning)")  # fmt: skip
     parser.add_argument("--door-trials", type=int, default=None,
                         help="door episodes per method (default 50, --quick 10)")  # fmt: skip
+    parser.add_argument("--secure", action="store_true",
+                        help="an authenticated, access-controlled bus: credentials and router "
+                        "config in OUT/data/secrets, each service under its own user")  # fmt: skip
     parser.add_argument("--router-port", type=int, default=None, help="default: a free port")
     parser.add_argument("--store-port", type=int, default=None, help="default: a free port")
 
@@ -44,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
             quick=args.quick, out=args.out, fresh=args.fresh, cycles=args.cycles,
             physics_speed=args.physics_speed, router_port=args.router_port,
             store_port=args.store_port, tasks=tuple(args.tasks) if args.tasks else None,
-            door_trials=args.door_trials,
+            door_trials=args.door_trials, secure=args.secure,
         )  # fmt: skip
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

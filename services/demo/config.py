@@ -26,6 +26,8 @@ class DemoConfig:
     playback_cycles: int = 2
     physics_speed: float = 4.0
     methods: tuple[str, ...] = METHODS
+    #: an authenticated, access-controlled bus (shared.bus_access; like `manifolds up --secure`)
+    secure: bool = False
     router_port: int | None = None
     store_port: int | None = None
     timeout_s: float = 90.0  # per child, to be alive

@@ -244,7 +244,7 @@ class Pipeline:
         cfg = self.cfg
         self.system = system = DemoSystem(
             self.data, physics_speed=cfg.physics_speed, router_port=cfg.router_port,
-            store_port=cfg.store_port,
+            store_port=cfg.store_port, secure=cfg.secure,
         )  # fmt: skip
         children = system.core_children()
         total = len(children) + 1
@@ -257,12 +257,17 @@ class Pipeline:
 
         system.start(children, cfg.timeout_s, self.stop, on_alive=alive)
         s.log(f"router {system.endpoint}, store {system.store_url} (SQLite {self.data / 'store'})")
+        if system.security is not None:
+            s.log(f"secured bus: router config {system.security.router_config}, each service "
+                  f"as itself, the demo as {system.user}")  # fmt: skip
         s.log("running: " + ", ".join(system.running()))
         s.note = f"{len(system.running())} processes up"
         self.results["system"] = {
             "router": system.endpoint,
             "store": system.store_url,
             "physics_speed": cfg.physics_speed,
+            "secure": system.security is not None,
+            "router_config": str(system.security.router_config) if system.security else None,
         }
 
     # --- record -------------------------------------------------------------------------------

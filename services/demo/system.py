@@ -6,6 +6,11 @@ Nothing is shared with a system that may already run on the machine: every child
 the demo's store; the caller's other ``MM_*`` variables are not passed on (the demo runs
 the embedded defaults). Each child's output goes to ``<out>/data/logs/<name>.log``.
 
+``secure``: the bus is authenticated and access-controlled (:class:`shared.bus_access.
+LocalSecurity`, credentials in ``<out>/data/secrets``): each service logs in as itself,
+the demo's own session and its ``manifolds`` commands as ``evaluation`` (they drive
+physics themselves: the playback, the resets before the turns, the door evaluation).
+
 Physics instances: ``rec`` (lockstep clock, hand ``rec``) for the datasource and
 the open-loop playback, and ``main`` (real-time clock at ``MM_PHYSICS_SPEED``, hand
 ``rh``) for the controller; the real-time one is started only when the turns need it,
@@ -27,6 +32,7 @@ import sys
 import threading
 from pathlib import Path
 
+from shared.bus_access import LocalSecurity
 from shared.errors import UnavailableError
 from shared.supervisor import Child, Supervisor
 from shared.tasks.door_opening import TASK as DOOR_TASK
@@ -41,6 +47,8 @@ DOOR_WORKERS = 2
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
 #: niceness of the door's processes, beside the real-time turns (see the module doc)
 DOOR_NICE = 5
+#: who the demo itself is on a secured bus: it records, trains, turns and drives physics
+CLI_USER = "evaluation"
 
 
 class ChildError(UnavailableError):
@@ -69,6 +77,7 @@ class DemoSystem:
         physics_speed: float,
         router_port: int | None = None,
         store_port: int | None = None,
+        secure: bool = False,
     ) -> None:
         self.data_dir = Path(data_dir).resolve()
         self.log_dir = self.data_dir / "logs"
@@ -96,8 +105,16 @@ class DemoSystem:
             # A physics that died is seen by its process; a busy one only answers late.
             MM_DATASOURCE_STEP_TIMEOUT_S="180",
         )
-        self.env = env
-        self.supervisor = Supervisor(env, logger=log)
+        self.security = (
+            LocalSecurity.prepare(self.data_dir / "secrets", "manifolds demo --secure")
+            if secure
+            else None
+        )
+        #: the demo's own login (its session, its `manifolds` commands); None: an open bus
+        self.user = CLI_USER if secure else None
+        self.env = env  # the children's; each gets its own login from the supervisor
+        self.cli_env = dict(env, **self.security.env(CLI_USER)) if self.security else env
+        self.supervisor = Supervisor(env, logger=log, security=self.security)
         self._files: dict[str, object] = {}
         self._lock = threading.Lock()
         self._commands: set[subprocess.Popen] = set()  # running `manifolds` commands
@@ -167,7 +184,7 @@ class DemoSystem:
             if self._stopping:
                 raise ChildError(f"manifolds {args[0]}: the demo system is stopping")
             proc = subprocess.Popen(
-                argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                argv, env=self.cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                 stdin=subprocess.DEVNULL, text=True,
             )  # fmt: skip
             self._commands.add(proc)
@@ -198,7 +215,10 @@ class DemoSystem:
         from shared.bus import open_session
         from shared.settings import BusSettings
 
-        self.session = open_session(BusSettings(connect=[self.endpoint], lease_ms=LEASE_MS))
+        login = self.security.credentials(CLI_USER) if self.security else {}
+        self.session = open_session(
+            BusSettings(connect=[self.endpoint], lease_ms=LEASE_MS, **login)
+        )
 
     def start(self, children: list[Child], timeout_s: float, stop: threading.Event,
               on_alive=None) -> None:  # fmt: skip

@@ -1,6 +1,9 @@
-"""``manifolds demo --quick`` end to end: real router, services, physics, store (SQLite).
+"""``manifolds demo --quick --secure`` end to end: real router (authenticated and
+access-controlled: every service as its own user, the demo as ``evaluation``), services,
+physics, store (SQLite).
 
-One run for the module (a few minutes on two cores), then its report is checked: the
+The secured bus costs nothing extra here, so CI's one demo run proves the demo works under
+the rules too (an open bus is what every other service test runs on). One run for the module (a few minutes on two cores), then its report is checked: the
 files exist, the tables are there, the figures are valid PNGs, the numbers are finite
 and the estimated radii are near the truth. A second run on the same directory must
 reuse the dataset, the manifolds and the turns.
@@ -18,6 +21,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
+from shared import bus_access
 from shared.tasks.cap_turning import TURNED_DEG
 from tests.utils import Proc
 
@@ -27,8 +31,8 @@ STAGES = ["services", "record", "train", "baseline", "playback", "turn", "trials
 
 def _demo(out: Path) -> Proc:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MM_")}
-    proc = Proc([sys.executable, "-m", "services.cli", "demo", "--quick", "--out", str(out)],
-                env=env, name="demo")  # fmt: skip
+    proc = Proc([sys.executable, "-m", "services.cli", "demo", "--quick", "--secure",
+                 "--out", str(out)], env=env, name="demo")  # fmt: skip
     proc.start()
     proc.proc.wait(timeout=1500)
     proc.stop()
@@ -59,6 +63,22 @@ def test_progress_and_wall_time_printed(demo_run):
         assert f"[{i}/{len(STAGES)}] {stage}" in proc.output
     last = [line for line in proc.lines if line.strip()][-1]
     assert re.fullmatch(r"demo finished in \d+\.\d s", last), last
+
+
+def test_the_bus_was_secured(demo_run, results):
+    out, _ = demo_run
+    system = results["system"]
+    assert system["secure"] is True
+    # the router's start line is read back from the config Zenoh parsed, not from our flag
+    router_log = (out / "data" / "logs" / "router.log").read_text()
+    assert "open bus" not in router_log
+    line = next(ln for ln in router_log.splitlines() if "secured bus" in ln)
+    assert system["router_config"] in line, line
+    assert "user/password authentication" in line and "access control, default deny" in line
+    secrets = out / "data" / "secrets"
+    assert Path(system["router_config"]).parent == secrets
+    for user in ("store", "physics", "datasource", "trainer", "controller", "evaluation"):
+        assert (secrets / bus_access.password_file_name(user)).stat().st_mode & 0o077 == 0, user
 
 
 def test_report_files_and_tables(demo_run, results):
