@@ -168,11 +168,12 @@ def test_a_turn_through_the_secure_config(secured, system):
         reply = turn(s, TurnRequest(method="structured", cycles=1), radius_cm=2.5)
     # The whole path ran under the rules: the manifold from the store, states to the
     # controller, its targets to physics (the grasp closed on the cap: the radius read from
-    # it), a cycle turned. How well it turns on a loaded machine (real-time physics) is the
-    # controller's tests' and benchmarks' business, not the bus's.
+    # it), and the cap turned forward (a target dropped by the rules would leave it still).
     assert reply.manifold == "cap-turning-structured" and reply.version == 1
     assert abs(reply.estimated_radius_cm - 2.5) < 0.3
     assert len(reply.degrees_per_cycle) == 1 and reply.sim_time_s > 0
+    assert reply.degrees_per_cycle[0] > 0, reply.degrees_per_cycle
+    assert reply.net_rotation_deg > 0, reply.net_rotation_deg
 
 
 # --- the launcher and the router on their own -----------------------------------------------
