@@ -37,11 +37,10 @@ def turn(
     """
     if radius_cm is not None:
         bus.query(session, keys.physics_reset(hand), ResetRequest(cap_radius_cm=radius_cm).encode())
+    if request.timeout_s is None:  # the controller gives up when we do (and frees the hand)
+        request = request.model_copy(update={"timeout_s": turn_timeout_s(request, cycle_s)})
     raw = bus.query(
-        session,
-        keys.controller_turn(hand),
-        request.encode(),
-        timeout_s=turn_timeout_s(request, cycle_s),
+        session, keys.controller_turn(hand), request.encode(), timeout_s=request.timeout_s
     )
     return TurnReply.decode(raw)
 

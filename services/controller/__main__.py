@@ -1,7 +1,8 @@
 """``python -m services.controller``: the controller's Zenoh wiring (logic in ``runner``).
 
 Serves ``mm/controller/<hand>/turn``. One turn at a time per hand: a second
-request while one runs is refused, not queued. States come in through a
+request while one runs is refused, not queued. A turn whose requester stopped waiting
+(``TurnRequest.timeout_s`` ran out) is abandoned and its physics lease released. States come in through a
 callback into a queue (the callback does no Zenoh calls and never blocks);
 physics' liveliness is watched so streaming stops within about a second of
 physics disappearing.
@@ -204,15 +205,17 @@ class Controller:
         request = accept(query, TurnRequest, "controller", self.stopping)
         if request is None:
             return
+        # the requester waits timeout_s from about now; after that nobody reads the reply
+        deadline = None if request.timeout_s is None else time.monotonic() + request.timeout_s
         if not self._busy.acquire(blocking=False):
             reply_error(query, f"busy: a turn is already running on hand {self.settings.hand}")
             query.drop()
             return
-        threading.Thread(target=self._turn, args=(query, request), daemon=True).start()
+        threading.Thread(target=self._turn, args=(query, request, deadline), daemon=True).start()
 
-    def _turn(self, query: zenoh.Query, request: TurnRequest) -> None:
+    def _turn(self, query: zenoh.Query, request: TurnRequest, deadline: float | None) -> None:
         try:
-            reply_json(query, turn_reply(self.turn(request)))
+            reply_json(query, turn_reply(self.turn(request, deadline)))
         except (ControllerError, ManifoldUnavailable) as exc:
             log.error("turn failed: %s", exc)
             reply_error(query, str(exc))
@@ -223,7 +226,7 @@ class Controller:
             query.drop()
             self._busy.release()
 
-    def turn(self, request: TurnRequest):
+    def turn(self, request: TurnRequest, deadline: float | None = None):
         if not self.link.wait_physics(self.settings.physics_timeout_s):
             raise ControllerError(f"physics for hand {self.settings.hand} is not alive")
         entry = self.cache.get(request.manifold_name)
@@ -238,7 +241,7 @@ class Controller:
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
-        runner = TurnRunner(link, self.settings, stop=self.stopping)
+        runner = TurnRunner(link, self.settings, stop=self.stopping, deadline=deadline)
         try:  # the hand is ours for the turn: a recording cannot drive it underneath
             self.link.physics.acquire(LEASE_HOLDER, self.settings.lease_ttl_s)
         except BusError as exc:

@@ -133,14 +133,21 @@ class _Telemetry:
 
 
 class TurnRunner:
-    """``stop``: when set, the run ends at the next state with a ControllerError (shutdown)."""
+    """``stop``: when set, the run ends at the next state with a ControllerError (shutdown);
+    ``deadline`` (``time.monotonic()``): then too, when the requester has stopped waiting
+    (a turn nobody waits for would hold the hand's lease for nothing)."""
 
     def __init__(
-        self, link: HandLink, settings: ControllerSettings, stop: threading.Event | None = None
+        self,
+        link: HandLink,
+        settings: ControllerSettings,
+        stop: threading.Event | None = None,
+        deadline: float | None = None,
     ) -> None:
         self.link = link
         self.settings = settings
         self.stop = stop
+        self.deadline = deadline
         self.telemetry = _Telemetry()
         self.command_times: list[float] = []
         self._clock = CommandClock(settings.rate_hz)
@@ -153,6 +160,10 @@ class TurnRunner:
         while True:
             if self.stop is not None and self.stop.is_set():
                 raise ControllerError("the controller is shutting down: turn aborted")
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                raise ControllerError(
+                    "the requester's timeout ran out: turn abandoned, the hand released"
+                )
             if not self.link.physics_alive():
                 raise PhysicsGone("physics disappeared (liveliness lost): stopped streaming")
             state = self.link.next_state(timeout_s=min(0.1, self.settings.physics_timeout_s / 4))

@@ -29,6 +29,11 @@ class TurnRequest(Request):
         description="the closed-loop turn (contact-aware phase, re-estimation, slip, release; "
         "docs/controller.md) instead of the open-loop one",
     )
+    timeout_s: Annotated[FiniteFloat, Field(gt=0.0)] | None = Field(
+        default=None,
+        description="how long the requester waits for the reply [s]: when it runs out the "
+        "controller abandons the turn and releases the hand (None: the turn runs to its end)",
+    )
 
     @property
     def manifold_name(self) -> str:

@@ -14,6 +14,7 @@ from shared import keys
 from shared.bus import BusError, live_participants, open_session, put_json, query
 from shared.messages import ManifoldAnnouncement, ResetRequest
 from shared.messages.controller import TurnReply, TurnRequest
+from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings
 from shared.store_client import StoreClient
 from tests.utils import free_port, python_module
@@ -118,6 +119,25 @@ def test_second_concurrent_turn_is_refused(system):
             query(session, keys.controller_turn(), TurnRequest(method="structured").encode())
         first.join(timeout=120)
     assert len(outcomes) == 1 and isinstance(outcomes[0], TurnReply), outcomes
+
+
+def test_a_turn_whose_requester_gave_up_frees_the_hand(system):
+    """The requester stops waiting mid-turn (its timeout ran out): the controller abandons
+    the turn and releases its physics lease, so another lease holder (a recording) resets
+    the hand now, not "hand busy, held by controller" until 1000 cycles would have ended."""
+    with _session(system) as session:
+        query(session, keys.physics_reset(), ResetRequest(cap_radius_cm=2.5).encode())
+        mark = system["controller"].mark()
+        request = TurnRequest(method="structured", cycles=1000, timeout_s=3.0)
+        with pytest.raises(BusError):  # gone before the grasp has even closed
+            query(session, keys.controller_turn(), request.encode(), timeout_s=request.timeout_s)
+        # logged after the lease was released (the turn's `finally`)
+        system["controller"].wait_for_line("turn abandoned", timeout=30, since=mark)
+        other = PhysicsClient(session, timeout_s=10.0)
+        with other.lease("datasource", ttl_s=5.0):
+            assert other.reset(ResetRequest(cap_radius_cm=3.0)).t == 0.0
+        # and the controller takes the next turn
+        assert _turn(session, 2.5, method="structured", cycles=1).version == 1
 
 
 def test_sigterm_during_a_turn_replies_an_error_and_exits_cleanly(system):
