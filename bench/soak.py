@@ -3,13 +3,18 @@
 ``manifolds up`` (router, store, physics, trainer, controller) runs as a user
 starts it; this process trains one structured manifold in-process (the default
 dataset, recorded lockstep), stores it over HTTP, then until the time is up
-after one warm-up turn alternates a grasp-and-turn at a seeded random radius with store traffic (list,
-JSON read, evaluate, project). It prints each service's RSS at the start and the
-end, the hand-state rate per minute (wall clock) and every failure, then a
-summary table. Not part of ``make test``: it takes as long as it is told
-(``--minutes``, default 30).
+after one first turn alternates a grasp-and-turn at a seeded random radius with store
+traffic (list, JSON read, evaluate, project). It prints the hand-state rate per minute
+(wall clock), every failure, and each service's RSS: at the start (after the first
+turn), after the warm-up (the first ``--warmup-turns`` turns of the loop: by then
+physics' scene cache, ``shared.sim.SCENE_CACHE_SIZE`` compiled scenes, is full, as every
+random radius is a new scene), every ``--sample-minutes`` and at the end; then a summary
+table. Growth is judged from the warm-up sample to the end (what a system that has
+filled its caches still gains); growth from the start is printed beside it. Not part of
+``make test``: it takes as long as it is told (``--minutes``, default 30).
 
-    python -m bench.soak --minutes 30 [--seed 0] [--json out.json]
+    python -m bench.soak --minutes 30 [--seed 0] [--warmup-turns 8] [--sample-minutes 5]
+                         [--json out.json]
 """
 
 from __future__ import annotations
@@ -31,11 +36,14 @@ from shared import bus, keys
 from shared.controller_client import turn
 from shared.messages.controller import TurnRequest
 from shared.settings import BusSettings
+from shared.sim import SCENE_CACHE_SIZE
 from shared.tasks.cap_turning import CAP_RADIUS_CM_RANGE
+from shared.util import rss_mb
 
 SERVICES = ("store", "physics", "trainer", "controller")
 MANIFOLD = "soak"
 STATE_RATE_HZ = 250.0
+RSS_GROWTH_GOAL = 0.10  # issue 17: < 10 % from the warm-up sample to the end
 
 
 def _children(pid: int) -> list[int]:
@@ -63,11 +71,15 @@ def _service_pids(up_pid: int) -> dict[str, int]:
     return found
 
 
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
+def _rss(pids: dict[str, int]) -> dict[str, float]:
+    """Service -> RSS [MB] (a service that is gone is left out)."""
+    out = {}
+    for name, pid in sorted(pids.items()):
+        try:
+            out[name] = rss_mb(pid)
+        except (OSError, RuntimeError):
+            continue
+    return out
 
 
 class StateRate:
@@ -118,6 +130,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cycles", type=int, default=3)
+    parser.add_argument(
+        "--warmup-turns",
+        type=int,
+        default=SCENE_CACHE_SIZE,
+        help="turns before the warm-up RSS sample (default %(default)s: physics' scene "
+        "cache is full by then)",
+    )
+    parser.add_argument(
+        "--sample-minutes", type=float, default=5.0, help="RSS sample interval [min]"
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args(argv)
 
@@ -158,8 +180,17 @@ def main(argv: list[str] | None = None) -> int:
         with bus.open_session(BusSettings(connect=[endpoint])) as session:
             turn(session, TurnRequest(manifold=MANIFOLD, cycles=1), radius_cm=2.5)
         pids = _service_pids(up.pid)
-        rss_start = {name: _rss_mb(pid) for name, pid in sorted(pids.items())}
-        print("soak: RSS at start [MB]: " + json.dumps({k: round(v) for k, v in rss_start.items()}))
+        samples: list[dict] = []
+
+        def sample(label: str, minute: float) -> dict[str, float]:
+            rss = _rss(_service_pids(up.pid))
+            samples.append({"label": label, "minute": round(minute, 2), "rss_mb": rss})
+            shown = json.dumps({k: round(v) for k, v in rss.items()})
+            print(f"soak: RSS {label} [MB]: {shown}", flush=True)
+            return rss
+
+        rss_start = sample("at start (after the first turn)", 0.0)
+        rss_warm: dict[str, float] | None = None
 
         rng = np.random.default_rng(args.seed)
         rate = StateRate()
@@ -169,8 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         degrees: list[float] = []
         with bus.open_session(BusSettings(connect=[endpoint])) as session:
             sub = session.declare_subscriber(keys.hand_state(), rate.on_sample)
-            t_end = time.monotonic() + args.minutes * 60
-            t_window = time.monotonic()
+            t_start = time.monotonic()
+            t_end = t_start + args.minutes * 60
+            t_window = t_sample = t_start
             rate.take()
             while time.monotonic() < t_end:
                 radius = float(rng.uniform(*CAP_RADIUS_CM_RANGE))
@@ -189,6 +221,18 @@ def main(argv: list[str] | None = None) -> int:
                     failure_lines.append(f"turn {turns} at r={radius:.2f}: {exc}")
                     print(f"soak: FAILURE {failure_lines[-1]}", flush=True)
                 now = time.monotonic()
+                if rss_warm is None and turns >= args.warmup_turns:
+                    label = (
+                        f"after the warm-up ({turns} turns, {(now - t_start) / 60:.1f} min; "
+                        f"physics' scene cache of {SCENE_CACHE_SIZE} full)"
+                    )
+                    rss_warm = sample(label, (now - t_start) / 60)
+                    t_sample = now
+                elif now - t_sample >= args.sample_minutes * 60:
+                    sample(
+                        f"at {(now - t_start) / 60:.1f} min ({turns} turns)", (now - t_start) / 60
+                    )
+                    t_sample = now
                 if now - t_window >= 60:
                     windows.append(rate.take() / (now - t_window))
                     t_window = now
@@ -199,10 +243,11 @@ def main(argv: list[str] | None = None) -> int:
                         flush=True,
                     )
             sub.undeclare()
+            minutes_run = (time.monotonic() - t_start) / 60
         if not windows:  # a run shorter than a minute
             windows.append(rate.take() / max(time.monotonic() - t_window, 1e-9))
         pids_end = _service_pids(up.pid)
-        rss_end = {name: _rss_mb(pid) for name, pid in sorted(pids_end.items())}
+        rss_end = sample(f"at the end ({turns} turns)", minutes_run)
         restarted = sorted(n for n in pids if pids_end.get(n) != pids[n])
     finally:
         up.terminate()
@@ -212,6 +257,14 @@ def main(argv: list[str] | None = None) -> int:
             up.kill()
 
     rates = np.asarray(windows)
+    if rss_warm is None:
+        print(f"\nsoak: the run ended before {args.warmup_turns} warm-up turns: growth is "
+              "judged from the start sample (use --minutes or --warmup-turns)")  # fmt: skip
+    base = rss_warm if rss_warm is not None else rss_start
+    rss_table = {
+        n: {"start": rss_start[n], "warmup": (rss_warm or {}).get(n), "end": rss_end.get(n)}
+        for n in rss_start
+    }
     summary = {
         "minutes": args.minutes,
         "turns": turns,
@@ -223,23 +276,40 @@ def main(argv: list[str] | None = None) -> int:
             "min": float(rates.min()),
             "max": float(rates.max()),
         },
-        "rss_mb": {n: {"start": rss_start[n], "end": rss_end.get(n)} for n in rss_start},
+        "warmup_turns": args.warmup_turns,
+        "rss_mb": rss_table,
+        "rss_growth_judged_from": "warmup" if rss_warm is not None else "start",
+        "rss_samples": samples,
         "restarted": restarted,
     }
-    print("\n| service | RSS start [MB] | RSS end [MB] | growth |")
-    print("|---|---:|---:|---:|")
-    for name, r in summary["rss_mb"].items():
-        end = r["end"]
-        if end is None:
-            print(f"| {name} | {r['start']:.0f} | - | gone |")
-        else:
-            print(
-                f"| {name} | {r['start']:.0f} | {end:.0f} | {100 * (end / r['start'] - 1):+.1f} % |"
-            )
+
+    def pct(end: float | None, start: float | None) -> str:
+        return "-" if end is None or not start else f"{100 * (end / start - 1):+.1f} %"
+
+    def mb(v: float | None) -> str:
+        return "-" if v is None else f"{v:.0f}"
+
+    print(
+        f"\nRSS growth is judged from the warm-up sample (after {args.warmup_turns} turns) to "
+        f"the end, goal < {100 * RSS_GROWTH_GOAL:.0f} %; from the start is shown beside it."
+    )
+    print("\n| service | RSS start [MB] | after warm-up [MB] | end [MB] | growth since "
+          "warm-up | since start |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|")
+    over = []
+    for name, r in rss_table.items():
+        growth = pct(r["end"], base.get(name))
+        if r["end"] is None:
+            growth = "gone"
+        elif r["end"] / base[name] - 1 >= RSS_GROWTH_GOAL:
+            over.append(name)
+        print(f"| {name} | {mb(r['start'])} | {mb(r['warmup'])} | {mb(r['end'])} | {growth} | "
+              f"{pct(r['end'], r['start'])} |")  # fmt: skip
     print(
         f"\nturns {turns}, failed {failures}; state rate per minute: mean "
         f"{rates.mean():.1f} Hz, min {rates.min():.1f}, max {rates.max():.1f} "
-        f"(target {STATE_RATE_HZ:g}); restarted: {', '.join(restarted) or 'none'}"
+        f"(target {STATE_RATE_HZ:g}); restarted: {', '.join(restarted) or 'none'}; "
+        f"RSS growth goal met by {'all' if not over else 'all but ' + ', '.join(over)}"
     )
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))

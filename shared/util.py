@@ -49,3 +49,13 @@ def positive_float(value: Any, name: str, error: type[InputError] = InputError) 
     if not (math.isfinite(v) and v > 0):
         raise error(f"{name} must be a positive finite number, got {value!r}", name)
     return v
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident set size of process ``pid`` (default: this one) [MiB], from
+    ``/proc/<pid>/status`` (Linux); RuntimeError if it has none (a zombie)."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError(f"no VmRSS for pid {pid}")
