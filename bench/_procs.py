@@ -29,9 +29,9 @@ def _drain(stream) -> None:
         pass
 
 
-@contextmanager
-def service(module: str, env: dict[str, str], ready: str) -> Iterator[subprocess.Popen]:
-    """``python -m module`` until it prints a line containing ``ready``; SIGTERM on exit."""
+def start(module: str, env: dict[str, str], ready: str) -> subprocess.Popen:
+    """``python -m module``, once it has printed a line containing ``ready`` (its output
+    is drained from then on); :func:`stop` it, or use :func:`service`."""
     p = subprocess.Popen(
         [sys.executable, "-m", module],
         env=env,
@@ -50,15 +50,31 @@ def service(module: str, env: dict[str, str], ready: str) -> Iterator[subprocess
                 raise RuntimeError(f"{module} did not start")
         else:
             raise RuntimeError(f"{module} exited: rc {p.wait()}")
-        # keep reading: a child whose log fills the pipe would block in its next write
-        threading.Thread(target=_drain, args=(p.stdout,), daemon=True).start()
+    except BaseException:
+        stop(p)
+        raise
+    # keep reading: a child whose log fills the pipe would block in its next write
+    threading.Thread(target=_drain, args=(p.stdout,), daemon=True).start()
+    return p
+
+
+def stop(p: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    """Send ``sig`` (SIGKILL after 10 s) and reap it."""
+    p.send_signal(sig)
+    try:
+        p.wait(10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+    if p.stdout:
+        p.stdout.close()
+
+
+@contextmanager
+def service(module: str, env: dict[str, str], ready: str) -> Iterator[subprocess.Popen]:
+    """``python -m module`` until it prints a line containing ``ready``; SIGTERM on exit."""
+    p = start(module, env, ready)
+    try:
         yield p
     finally:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        if p.stdout:
-            p.stdout.close()
+        stop(p)

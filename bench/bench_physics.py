@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from bench._procs import free_port, service
+from shared.util import rss_mb
 
 STEP_S = 0.002
 REPEATS = 3
@@ -113,17 +114,13 @@ def bench_reset_memory(session, hand: str, pid: int, n: int) -> list[tuple[int, 
     1000 resets grew 569 -> 737 MB on main)."""
     from shared import bus, keys
 
-    def rss() -> float:
-        with open(f"/proc/{pid}/status") as f:
-            return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS:"))
-
-    rows = [(0, rss())]
+    rows = [(0, rss_mb(pid))]
     for i in range(n):
         radius = (2.0, 2.5, 3.0)[i % 3]
         bus.query(session, keys.physics_reset(hand),
                   json.dumps({"cap_radius_cm": radius, "seed": i}).encode())  # fmt: skip
         if (i + 1) % 50 == 0:
-            rows.append((i + 1, rss()))
+            rows.append((i + 1, rss_mb(pid)))
     return rows
 
 

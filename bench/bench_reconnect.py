@@ -16,11 +16,10 @@ import os
 import signal
 import statistics
 import subprocess
-import sys
 import time
 from contextlib import ExitStack
 
-from bench._procs import REPO, free_port, service
+from bench._procs import free_port, service, start, stop
 
 SERVICES = {
     "physics": "physics ready",
@@ -32,19 +31,7 @@ ROUNDS = 3
 
 
 def _router(env: dict[str, str]) -> subprocess.Popen:
-    p = subprocess.Popen(
-        [sys.executable, "-m", "services.cli.router"],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        bufsize=1,
-        cwd=REPO,
-    )
-    for line in p.stdout:  # type: ignore[union-attr]
-        if "router ready" in line:
-            return p
-    raise RuntimeError(f"the router exited: rc {p.wait()}")
+    return start("services.cli.router", env, "router ready")
 
 
 def _all_back(endpoint: str, deadline_s: float = 120.0) -> float:
@@ -78,14 +65,11 @@ def main() -> None:
                 stack.enter_context(service(f"services.{name}", env, ready))
             _all_back(endpoint)
             for _ in range(ROUNDS):
-                router.send_signal(signal.SIGKILL)
-                router.wait()
-                router.stdout.close()  # type: ignore[union-attr]
+                stop(router, signal.SIGKILL)
                 router = _router(env)
                 times.append(_all_back(endpoint))
     finally:
-        router.send_signal(signal.SIGTERM)
-        router.wait(10)
+        stop(router)
     print("| services | rounds | all back after the router restart [s]: min | median | max |")
     print("| --- | ---: | ---: | ---: | ---: |")
     print(

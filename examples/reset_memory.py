@@ -16,14 +16,7 @@ import numpy as np
 
 from shared import scene as sc
 from shared import sim
-
-
-def rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
+from shared.util import rss_mb
 
 
 def main() -> None:

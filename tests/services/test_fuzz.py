@@ -47,6 +47,7 @@ from shared.messages import (
 )
 from shared.messages.supervisor import UpStatus
 from shared.settings import BusSettings
+from shared.util import rss_mb
 from tests.utils import free_port, python_module, service_env
 
 # the first test also starts nine children under `manifolds up` (slow on a loaded machine)
@@ -201,13 +202,6 @@ def test_every_documented_key_is_fuzzed_or_said_why_not():
 
 
 # --- the running system ------------------------------------------------------------------
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise AssertionError(f"no VmRSS for pid {pid}")
-
-
 class System:
     def __init__(self, up, session: zenoh.Session) -> None:
         self.up = up
@@ -219,7 +213,7 @@ class System:
         for lst in LISTENED:
             if lst.kind == "queryable" and not lst.key.endswith("/lease"):
                 self.ask(lst.key, _dumps(lst.valid), timeout_s=60.0)
-        self.rss0 = {name: _rss_mb(pid) for name, pid in self.pids.items()}
+        self.rss0 = {name: rss_mb(pid) for name, pid in self.pids.items()}
 
     def status(self) -> UpStatus:
         replies = list(self.session.get(keys.UP_STATUS, timeout=5.0))
@@ -460,7 +454,7 @@ def test_fuzz_key(system: System, lst: Listened) -> None:
     system.check_alive(f"fuzzing {lst.key}")
     _still_works(system, lst, mark)
     system.check_alive(f"a valid message on {lst.key}")
-    rss = ", ".join(f"{n} {_rss_mb(p):.0f}" for n, p in system.pids.items())
+    rss = ", ".join(f"{n} {rss_mb(p):.0f}" for n, p in system.pids.items())
     print(
         f"{lst.key.split('/RIHS')[0]}: fuzzed and answered in {time.monotonic() - t0:.1f} s; RSS [MiB] {rss}"
     )
@@ -509,7 +503,7 @@ def test_floods_and_memory(system: System) -> None:
     system.check_alive("the floods")
     assert system.ask(keys.physics_info(), None)[0] == "ok"
     # memory
-    rss = {name: _rss_mb(pid) for name, pid in system.pids.items()}
+    rss = {name: rss_mb(pid) for name, pid in system.pids.items()}
     growth = {name: rss[name] - system.rss0[name] for name in rss}
     print(f"20,000 targets sent in {sent_s:.2f} s; 1,000 queries answered in {query_s:.2f} s")
     print(f"slowest answer to a query: {system.slowest[0]:.2f} s ({system.slowest[1]})")

@@ -31,6 +31,7 @@ from shared.messages import (
 )
 from shared.physics_client import PhysicsClient
 from shared.settings import BusSettings
+from shared.util import rss_mb
 from tests.shared.test_render import hand_pixel_fraction
 from tests.utils import Proc, python_module
 
@@ -288,9 +289,9 @@ def test_memory_is_bounded_across_resets(realtime: Proc, session: zenoh.Session)
             _json(session, keys.physics_reset(), {"cap_radius_cm": radii[i % 3], "seed": i})
 
     resets(9)  # warm up: the three scenes compiled once
-    before = _rss_mb(realtime.proc.pid)
+    before = rss_mb(realtime.proc.pid)
     resets(150)
-    growth = _rss_mb(realtime.proc.pid) - before
+    growth = rss_mb(realtime.proc.pid) - before
     assert growth < RESET_RSS_BOUND_MB, f"RSS grew {growth:.1f} MB over 150 resets"
 
 
@@ -311,21 +312,13 @@ def test_memory_is_bounded_across_resets_to_new_scenes(
             _json(session, keys.physics_reset(), {"cap_radius_cm": float(next(radii))})
 
     resets(12)  # the cache full (8 scenes) and evicting
-    before = _rss_mb(realtime.proc.pid)
+    before = rss_mb(realtime.proc.pid)
     resets(48)
-    growth = _rss_mb(realtime.proc.pid) - before
+    growth = rss_mb(realtime.proc.pid) - before
     assert growth < NEW_SCENE_RSS_BOUND_MB, f"RSS grew {growth:.1f} MB over 48 new scenes"
 
 
 NEW_SCENE_RSS_BOUND_MB = 24.0  # 8 cached scenes are ~150 MB; one more would be ~19
-
-
-def _rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS")
 
 
 def test_renders_beyond_the_queue_are_answered_busy(lockstep: Proc, session: zenoh.Session) -> None:

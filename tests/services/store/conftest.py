@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -37,13 +38,11 @@ def _postgres_problem() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session")
-def postgres_schema_url() -> Iterator[str]:
-    """A URL whose search_path is a fresh schema of the test database (dropped afterwards)."""
-    problem = _postgres_problem()
-    if problem:
-        pytest.skip(f"PostgreSQL not reachable at MM_TEST_POSTGRES_URL={POSTGRES_URL}: {problem}")
-    schema = f"mm_store_test_{uuid.uuid4().hex[:10]}"
+@contextmanager
+def postgres_schema(prefix: str) -> Iterator[str]:
+    """A URL whose search_path is a fresh schema ``<prefix>_<random>`` of the test database,
+    dropped on the way out."""
+    schema = f"{prefix}_{uuid.uuid4().hex[:10]}"
     admin = create_engine(POSTGRES_URL)
     with admin.begin() as conn:
         conn.execute(text(f'create schema "{schema}"'))
@@ -54,6 +53,16 @@ def postgres_schema_url() -> Iterator[str]:
         with admin.begin() as conn:
             conn.execute(text(f'drop schema if exists "{schema}" cascade'))
         admin.dispose()
+
+
+@pytest.fixture(scope="session")
+def postgres_schema_url() -> Iterator[str]:
+    """The run's schema of the test database (skips when PostgreSQL is not reachable)."""
+    problem = _postgres_problem()
+    if problem:
+        pytest.skip(f"PostgreSQL not reachable at MM_TEST_POSTGRES_URL={POSTGRES_URL}: {problem}")
+    with postgres_schema("mm_store_test") as url:
+        yield url
 
 
 def database_url(backend: str, tmp: Path, request: pytest.FixtureRequest) -> str:

@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
 
 from services.store.settings import StoreSettings
-from tests.services.store.conftest import BACKENDS, POSTGRES_URL
+from tests.services.store.conftest import BACKENDS, postgres_schema
 from tests.services.store.helpers import TOKEN, live_store, make_document, upload_body
 
 
@@ -34,17 +32,8 @@ def empty_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
         yield f"sqlite:///{tmp_path / 'restored.sqlite3'}"
         return
     request.getfixturevalue("postgres_schema_url")  # skips when PostgreSQL is not reachable
-    schema = f"mm_store_restore_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(POSTGRES_URL)
-    with admin.begin() as conn:
-        conn.execute(text(f'create schema "{schema}"'))
-    url = make_url(POSTGRES_URL).update_query_dict({"options": f"-csearch_path={schema}"})
-    try:
-        yield url.render_as_string(hide_password=False)
-    finally:
-        with admin.begin() as conn:
-            conn.execute(text(f'drop schema if exists "{schema}" cascade'))
-        admin.dispose()
+    with postgres_schema("mm_store_restore") as url:
+        yield url
 
 
 def _snapshot(client) -> dict:
