@@ -2,8 +2,9 @@
 
 Starts a router, physics (lockstep), the datasource, the trainer (no upload) and the
 controller; then, three times, kills the router with SIGKILL, starts a new one on the
-same endpoint and measures the time from the new router's "router ready" to every
-service's liveliness token being back (seen by a fresh client session). Goal (issue
+same endpoint and measures the time from launching the new router to every service's
+liveliness token being back (seen by a fresh client session); the router's own start
+is in it (timed from its "router ready", the services were often back already: 0.00 s). Goal (issue
 17): < 5 s. ``tests/services/test_router_restart.py`` checks the behaviour (tokens,
 queryables, announcements, the next turn); this measures its time.
 
@@ -34,11 +35,11 @@ def _router(env: dict[str, str]) -> subprocess.Popen:
     return start("services.cli.router", env, "router ready")
 
 
-def _all_back(endpoint: str, deadline_s: float = 120.0) -> float:
+def _all_back(endpoint: str, t0: float, deadline_s: float = 120.0) -> float:
+    """Seconds from ``t0`` until every service's liveliness token is back."""
     from shared import bus
     from shared.settings import BusSettings
 
-    t0 = time.monotonic()
     with bus.open_session(BusSettings(connect=[endpoint])) as session:
         while time.monotonic() - t0 < deadline_s:
             alive = {p.service for p in bus.live_participants(session, timeout_s=0.5)}
@@ -63,14 +64,15 @@ def main() -> None:
         with ExitStack() as stack:
             for name, ready in SERVICES.items():
                 stack.enter_context(service(f"services.{name}", env, ready))
-            _all_back(endpoint)
+            _all_back(endpoint, time.monotonic())
             for _ in range(ROUNDS):
                 stop(router, signal.SIGKILL)
+                t0 = time.monotonic()
                 router = _router(env)
-                times.append(_all_back(endpoint))
+                times.append(_all_back(endpoint, t0))
     finally:
         stop(router)
-    print("| services | rounds | all back after the router restart [s]: min | median | max |")
+    print("| services | rounds | all back, from launching the new router [s]: min | median | max |")
     print("| --- | ---: | ---: | ---: | ---: |")
     print(
         f"| {', '.join(SERVICES)} | {ROUNDS} | {min(times):.2f} | "
