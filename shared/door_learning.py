@@ -35,7 +35,7 @@ from shared.door_sim import target_from_action
 from shared.manifold import Axis, Manifold
 from shared.messages.physics import HandState
 from shared.tasks import door_opening as door
-from shared.ukr import UKR
+from shared.ukr import UKR, limit_blas_threads
 
 Progress = Callable[[str, float, str], None]
 
@@ -226,11 +226,32 @@ class BehaviourCloning:
             MLPRegressor(hidden_layer_sizes=(256, 256), max_iter=max_iter, random_state=seed,
                          early_stopping=True, n_iter_no_change=20),
         )  # fmt: skip
-        self.model.fit(X, Y)
+        # One BLAS thread: its (200 x 256) products gain nothing from a second one, and on
+        # a busy 2-core machine the waiting threads made the fit 5x slower (the same weights).
+        with limit_blas_threads(1):
+            self.model.fit(X, Y)
+        # The fitted network's arrays, for :meth:`action` (what the pipeline's predict
+        # computes, without its ~1 ms of input validation per call: one call per env step)
+        scaler, mlp = self.model[0], self.model[-1]
+        if mlp.activation != "relu" or mlp.out_activation_ != "identity":  # pragma: no cover
+            raise AssertionError((mlp.activation, mlp.out_activation_))
+        self._mean, self._scale = scaler.mean_, scaler.scale_
+        self._layers = list(zip(mlp.coefs_, mlp.intercepts_, strict=True))
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """The network's action for one observation (39,): ``model.predict(obs[None])[0]``,
+        bit for bit (the same operations in the same order, tests/shared/test_door_learning.py)."""
+        a = (np.asarray(obs, dtype=np.float64)[None, :] - self._mean) / self._scale
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            a = a @ w
+            a += b
+            if i != last:
+                np.maximum(a, 0, out=a)  # relu (the output layer's activation is the identity)
+        return a[0]
 
     def target(self, state: HandState) -> np.ndarray:
-        action = self.model.predict(observation(state)[None, :])[0]
-        return target_from_action(action)
+        return target_from_action(self.action(observation(state)))
 
 
 # --- evaluation ----------------------------------------------------------------------------------

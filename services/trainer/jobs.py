@@ -223,9 +223,10 @@ def run_vendored_job(
     kwargs: dict = {} if practice_seeds is None else {"practice_seeds": practice_seeds}
     if demonstrations:
         kwargs["demonstrations"] = demonstrations
-    learned = task.learner_function()(
-        task, run_evaluation=run_evaluation, progress=progress, **kwargs
-    )
+    with limit_blas_threads(1):  # as run_job: the same results, faster on a busy machine
+        learned = task.learner_function()(
+            task, run_evaluation=run_evaluation, progress=progress, **kwargs
+        )
     replies = []
     for suffix, manifold, metrics in learned:
         version = None

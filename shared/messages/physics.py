@@ -413,8 +413,10 @@ def unpack_frame(payload: bytes) -> tuple[dict[str, Any], np.ndarray]:
 
 def encode_step_request(targets: np.ndarray, **fields: Any) -> bytes:
     """A binary step request: ``targets`` (n, dim) [rad] plus StepRequest's other fields."""
-    # the service validates the header (decode_step_request) as it does a JSON request
-    header = StepRequest.model_construct(**fields).model_dump(
+    # the service validates the header (decode_step_request) as it does a JSON request.
+    # targets=[]: left out, pydantic's model_construct calls the field's default factory
+    # after inspecting its signature, ~0.15 ms per request (most of a one-target step's cost)
+    header = StepRequest.model_construct(**{"targets": [], **fields}).model_dump(
         exclude={"targets"}, exclude_none=True
     )
     rows = np.asarray(targets, dtype=np.float64)

@@ -8,6 +8,7 @@ import pytest
 from shared import dapg
 from shared.door_learning import (
     VENDORED_FILE,
+    BehaviourCloning,
     KernelAverage,
     NearestReplay,
     anchor_phases,
@@ -77,3 +78,17 @@ def test_baselines_plan_an_episode(demos) -> None:
     promp = fit_promp(demos).evaluate(np.linspace(0, 1, 200), pos)
     for plan in (near, avg, promp):
         assert plan.shape == (200, 28) and np.all(np.isfinite(plan))
+
+
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+def test_behaviour_cloning_acts_as_its_pipeline_predicts_bit_for_bit(demos) -> None:
+    # the per-step forward pass against its oracle, the fitted pipeline's own predict (one
+    # observation per call, as the evaluation calls it); a short fit is enough for that
+    bc = BehaviourCloning(demos[:6], seed=3, max_iter=4)
+    obs = np.vstack([d.observations[::7] for d in demos[6:12]])
+    assert len(obs) > 200
+    for o in obs:
+        expected = bc.model.predict(o[None, :])[0]
+        got = bc.action(o)
+        assert got.shape == (28,) and got.dtype == np.float64
+        assert np.array_equal(got, expected), np.max(np.abs(got - expected))
