@@ -235,28 +235,33 @@ class FingertipIK:
         nominal = _nominal_posture()
         regulariser = damping**2 * np.eye(3)
         k = hm.DISTAL_COUPLING
-        fingers = [(goal, self._fingers[tip]) for tip, goal in goals.items()]
+        # (each finger's joints and Jacobian columns as slices where they are contiguous, its
+        # coupled pairs as scalars: views instead of fancy-index copies, the same values)
+        fingers = [(goal, f, nominal[f.jsel]) for goal, f in
+                   ((goal, self._fingers[tip]) for tip, goal in goals.items())]  # fmt: skip
         for _ in range(iterations):
             d.qpos[self.scene.joint_qpos] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             worst = 0.0
-            for goal, f in fingers:
+            for goal, f, f_nominal in fingers:
                 err = goal - d.site_xpos[f.site]
                 worst = max(worst, math.sqrt(err @ err))
                 mujoco.mj_jacSite(m, d, jac, None, f.site)
-                cols = np.ascontiguousarray(jac[:, f.dofs])
-                cols[:, f.coupled] += k * jac[:, f.coupled_dofs]
+                cols = np.ascontiguousarray(jac[:, f.dsel])
+                for v, _, dof in f.pairs:
+                    cols[:, v] += k * jac[:, dof]
                 # DLS step plus a weak pull towards the nominal posture in the null space.
                 jjt = cols @ cols.T + regulariser
                 dx = cols.T @ lapack.dgesv(jjt, err)[2]
                 pinv = cols.T @ lapack.dgesv(jjt, _EYE3)[2]
                 null = f.eye - pinv @ cols
-                pull = nominal[f.joints] - q[f.joints]
+                pull = f_nominal - q[f.jsel]
                 dx = dx + 0.05 * null @ pull
                 step = np.minimum(np.maximum(dx, -0.2), 0.2)
-                q[f.joints] += step
-                q[f.coupled_joints] += k * step[f.coupled]
+                q[f.jsel] += step
+                for v, j0, _ in f.pairs:
+                    q[j0] += k * step[v]
             q = hm.couple_distal(q)
             if worst < tol:
                 break
@@ -278,6 +283,9 @@ class _FingerVariables:
     coupled_joints: np.ndarray  # that J0
     coupled_dofs: np.ndarray
     eye: np.ndarray
+    jsel: slice | np.ndarray  # ``joints`` (a slice if contiguous)
+    dsel: slice | np.ndarray  # ``dofs`` (a slice if contiguous)
+    pairs: tuple[tuple[int, int, int], ...]  # (variable, its J0, the J0's dof) per pair
 
     @classmethod
     def of(cls, scene: sc.Scene, tip: str) -> _FingerVariables:
@@ -300,7 +308,21 @@ class _FingerVariables:
             coupled_joints=np.array(coupled_joints, dtype=int),
             coupled_dofs=np.array([scene.joint_dof[j] for j in coupled_joints], dtype=int),
             eye=np.eye(len(joints)),
+            jsel=_as_slice(joints),
+            dsel=_as_slice([scene.joint_dof[j] for j in joints]),
+            pairs=tuple(
+                (int(v), int(j0), int(scene.joint_dof[j0]))
+                for v, j0 in zip(coupled, coupled_joints, strict=True)
+            ),
         )
+
+
+def _as_slice(index: list[int]) -> slice | np.ndarray:
+    """``index`` as the slice it spans if it is a contiguous increasing run, else an array."""
+    a = np.asarray(index, dtype=int)
+    if a.size and np.array_equal(a, np.arange(a[0], a[0] + a.size)):
+        return slice(int(a[0]), int(a[0]) + a.size)
+    return a
 
 
 @lru_cache(maxsize=1)

@@ -79,6 +79,8 @@ DISTAL_COUPLING = 0.00805 / 0.00705
 COUPLED_JOINTS: tuple[tuple[str, str], ...] = tuple(
     (f"{f}J1", f"{f}J0") for f in ("FF", "MF", "RF", "LF")
 )
+_COUPLED_J1 = np.array([JOINT_NAMES.index(j1) for j1, _ in COUPLED_JOINTS])
+_COUPLED_J0 = np.array([JOINT_NAMES.index(j0) for _, j0 in COUPLED_JOINTS])
 
 # The joint each of the model's 20 position actuators drives, in actuator order
 # (robot0:A_<joint>): every joint except the coupled distal ones.
@@ -151,9 +153,10 @@ def couple_distal(q: np.ndarray) -> np.ndarray:
         raise ValueError(
             f"posture must have {N_JOINTS} joints in its last axis, got shape {q.shape}"
         )
-    for j1, j0 in COUPLED_JOINTS:
-        q[..., JOINT_NAMES.index(j0)] = DISTAL_COUPLING * q[..., JOINT_NAMES.index(j1)]
-    return clamp_to_ranges(q)
+    # one gather-multiply-scatter for the four pairs (the same products as one pair at a
+    # time: no J0 is another pair's J1); the demonstrator's IK calls this ~130k times
+    q[..., _COUPLED_J0] = DISTAL_COUPLING * q[..., _COUPLED_J1]
+    return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
 
 
 def model_name(joint: str) -> str:
