@@ -36,8 +36,11 @@ log = logging.getLogger("mm.demo")
 REC_HAND = "rec"
 TURN_HAND = "rh"
 DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses by default
-#: the door's lockstep physics workers: two let the evaluator's round trips overlap
-DOOR_WORKERS = 2
+#: the door's lockstep physics workers: the closed-loop episodes are one round trip per
+#: env step, so the evaluation waits on latency more than on CPU: with three the 140
+#: trials of ``--trials 20`` took 38 s against 48 s with two (a busy 2-core machine),
+#: the same per-trial results
+DOOR_WORKERS = 3
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
 #: niceness of the door's processes, beside the real-time turns (see the module doc)
 DOOR_NICE = 5
