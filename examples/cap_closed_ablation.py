@@ -11,10 +11,9 @@ loads them); prints every failed trial and the tally.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 
-from services.controller import cap, closed_loop, evaluate_cap, runner
+from services.controller import cap, closed_loop, evaluate_cap
 from shared.dataset import Dataset
 
 
@@ -28,11 +27,10 @@ def main() -> None:
     p.add_argument("--config", default="{}", help="ClosedLoopConfig fields as JSON")
     args = p.parse_args()
     config = closed_loop.ClosedLoopConfig(**json.loads(args.config))
-    runner.ClosedLoopTurn = functools.partial(closed_loop.ClosedLoopTurn, config=config)
     manifolds, _ = evaluate_cap.load_manifolds(args.manifold, ["structured-closed"])
     demo = cap.demonstrated_degrees(Dataset.load(args.dataset))
     settings = cap.TrialSettings(perturb=args.perturb, cycles=3, demonstrated=demo)
-    backend = cap.InProcess(manifolds)
+    backend = cap.InProcess(manifolds, closed=config)  # the grasp's knobs too
     trials = [cap.run_trial(backend, s, "structured-closed", settings)
               for s in range(args.seed, args.seed + args.trials)]  # fmt: skip
     for t in trials:

@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from services.controller.closed_loop import ClosedLoopConfig
 from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
 from services.controller.runner import ControllerError, TurnRunner, net_and_backward
@@ -168,16 +169,22 @@ class InProcess:
     """Trials on the physics logic in this process: the controller's :class:`TurnRunner`
     on a :class:`LocalHandLink`, the ProMP on :class:`LocalPhysics` (no Zenoh)."""
 
-    def __init__(self, manifolds: dict[str, Any], settings: ControllerSettings | None = None):
+    def __init__(
+        self,
+        manifolds: dict[str, Any],
+        settings: ControllerSettings | None = None,
+        closed: ClosedLoopConfig | None = None,
+    ):
         self.manifolds = manifolds  # construction name -> Manifold
         self.settings = settings or ControllerSettings()
+        self.closed = closed  # the closed loop's knobs (None: its defaults)
         self._phases = {k: find_grasp_phases(m) for k, m in manifolds.items()}
 
     def turn(self, scene: dict[str, Any], method: str, cycles: int) -> dict[str, Any]:
         construction = CONSTRUCTION[method]
         manifold, phases = self.manifolds[construction], self._phases[construction]
         link = LocalHandLink(sc.SceneParams(**scene))
-        result = TurnRunner(link, self.settings).run(
+        result = TurnRunner(link, self.settings, closed=self.closed).run(
             manifold, name=construction, version=None, periodic=manifold.is_periodic,
             phase_pre=phases.pre, phase_contact=phases.contact,
             radius_range=manifold.radius_range, cycles=cycles,

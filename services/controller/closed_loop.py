@@ -45,10 +45,13 @@ class ClosedLoopConfig:
     """The closed loop's knobs. Defaults: what measured best on the tuning seeds
     (``--seed 0``, 40 trials, ``--perturb default``, in process, docs/controller.md):
     the contact window, the Cartesian release (``release_ik``), holding the phase while
-    the cap falls back in the window (``back_hold_deg``), and the grasp's own radius
-    (re-estimation off: the grasp's projection was the more accurate). Waiting, slip
-    regrasp, the early release, the radius-coordinate lift and the release pause are
-    implemented but off: each turned fewer trials (they twisted the cap back)."""
+    the cap falls back in the window (``back_hold_deg``), the grasp's own radius
+    (re-estimation off: the grasp's projection was the more accurate) and, in the grasp,
+    freezing the tips that touch once the cap has gone 2.5 deg back until the grip is made
+    (``grasp_freeze_deg``: 33/40 against 23/40 without). Waiting, slip regrasp, the early
+    release, the radius-coordinate lift, the release pause, the backward guard in every
+    phase (``guard_deg``) and localising the cap at the grasp (``localise``) are
+    implemented but off: each turned fewer trials."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
@@ -86,6 +89,31 @@ class ClosedLoopConfig:
     release_blend: float = 0.15  # phase over which the lifted posture blends into the manifold's
     release_drop_offset: bool = True  # the tracker's pressing offset goes at the lift-off
     release_restore_offset: bool = False  # and comes back when the next window begins
+    # the backward guard, in every phase: the cap this far below its running best (since
+    # the first contact) lifts every fingertip off it (the release's lift-off, from the
+    # measured posture, the pressing offset dropped) and holds, time standing still, until
+    # the cap stops; then the cycle goes on from the window's end (inside it) or from where
+    # it stood, blending onto the manifold as the release does
+    guard_deg: float = math.inf
+    guard_lift_s: float = 0.04  # the lift-off takes this long
+    guard_min_s: float = 0.1  # held at least this long
+    guard_max_s: float = 0.6  # and at most this long
+    guard_still_deg_s: float = 5.0  # the cap slower than this [deg/s] has stopped
+    guard_rearm_deg: float = 1.0  # after a hold the next guard fires this far below the cap
+    guard_resume_end: bool = True  # a guard inside the window ends the window
+    guard_window_only: bool = False  # fire only inside the contact window
+    max_guards: int = 6  # per turn; after that the guard is off
+    # localise the cap at the grasp: the touching tips lie on its rim, so their mean
+    # shift from the nominal rim (thumb side and finger side weighted alike) is the
+    # bottle's offset; every commanded posture is shifted by the joint change (IK, once,
+    # at the grasp posture) that moves each fingertip by it
+    localise: bool = False
+    # the grasp: the cap this far below its best since the first contact freezes every
+    # touching tip where it is, its pressing offset dropped, while the rest closes on
+    grasp_freeze_deg: float = 2.5
+    grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
+    grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
+    localise_gain: float = 1.0  # share of the estimated offset the fingertips move by
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
@@ -130,6 +158,7 @@ class ClosedLoopTurn:
     cycles: int
     config: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     phase_commanded: float | None = None  # the phase commanded when the grasp was made
+    cap_best: float | None = None  # the cap's highest angle since the first contact [rad]
 
     def __post_init__(self) -> None:
         c = self.config
@@ -162,6 +191,16 @@ class ClosedLoopTurn:
         self.restore_tracking = False  # True once per window after one: give it back
         self._lift_off: tuple | None = None  # (t, phase, q from, q lifted) of a Cartesian release
         self._last_cmd = self.plan.posture(self.phase, self.radius_cm)
+        self.guards = 0  # backward guards fired
+        self._best = self.cap_best  # the guard's running best and the angle that fires it
+        self._floor = (
+            -math.inf if self.cap_best is None else self.cap_best - math.radians(c.guard_deg)
+        )
+        self._guard: tuple | None = None  # (t, q from, q lifted) of a guard's hold
+        self._guard_cap = 0.0
+        self._guard_speed = math.inf
+        self.centre = CAP_CENTRE.copy()  # where the cap is believed to be
+        self._shift_q: np.ndarray | None = None  # the joint change localising the cap
 
     def _set_radius(self, radius: float) -> None:
         self.radius_cm = radius
@@ -186,8 +225,14 @@ class ClosedLoopTurn:
     def step(self, t: float, q: np.ndarray, cap_angle: float, touching: dict[str, bool]):
         """(posture to command, unwrapped phase, commanded radius) for this state."""
         c = self.config
+        if self._t is None and c.localise:
+            self._localise(np.asarray(q, dtype=float), touching)
         dt = 0.0 if self._t is None else max(0.0, t - self._t)
         self._t = t
+        if c.guard_deg < math.inf:
+            held = self._guard_step(t, dt, q, cap_angle, touching)
+            if held is not None:
+                return held
         p = self.phase % 1.0
         key = math.floor(self.phase - self.w_start)  # one key per contact window
         into = _since(p, self.w_start)
@@ -284,6 +329,8 @@ class ClosedLoopTurn:
         lift = self._lift(t, self.phase % 1.0)  # 0..1 of the release
         r_cmd = self.radius_cm - self.close_cm + lift * self.lift_cm
         q_cmd = self.plan.posture(self.phase, r_cmd)
+        if self._shift_q is not None:
+            q_cmd = q_cmd + self._shift_q
         if c.open_blend > 0 and lift > 0:
             w = c.open_blend * lift
             q_cmd = (1 - w) * q_cmd + w * self.q_open
@@ -300,6 +347,66 @@ class ClosedLoopTurn:
         self._last_cmd = q_cmd
         return q_cmd, self.phase, r_cmd
 
+    def _guard_step(self, t: float, dt: float, q, cap_angle: float, touching: dict[str, bool]):
+        """The backward guard: the command while it holds the hand off the cap, else None."""
+        c = self.config
+        if self._best is None or cap_angle > self._best:  # a new best raises the floor
+            self._best = cap_angle
+            self._floor = max(self._floor, cap_angle - math.radians(c.guard_deg))
+        if self._guard is None:
+            if cap_angle >= self._floor or self.guards >= c.max_guards:
+                return None
+            key = math.floor(self.phase - self.w_start)
+            inside = _since(self.phase % 1.0, self.w_start) < self.w_len
+            if c.guard_window_only and (not inside or self._released_key == key):
+                return None
+            q_now = np.asarray(q, dtype=float)
+            self._guard = (t, q_now, self._lifted(q_now, touching))
+            self._guard_cap, self._guard_speed = cap_angle, math.inf
+            self.guards += 1
+            self.reset_tracking = True  # the pressing offset goes with the lift-off
+        t0, q_from, q_lift = self._guard
+        if dt > 0:
+            v = abs(math.degrees(cap_angle - self._guard_cap)) / dt
+            self._guard_speed = (
+                v if math.isinf(self._guard_speed) else 0.8 * self._guard_speed + 0.2 * v
+            )
+        self._guard_cap = cap_angle
+        held = t - t0
+        if held < c.guard_max_s and (
+            held < c.guard_min_s or self._guard_speed > c.guard_still_deg_s
+        ):
+            s = smoothstep(held / c.guard_lift_s) if c.guard_lift_s > 0 else 1.0
+            q_cmd = (1 - s) * q_from + s * q_lift
+            self._last_cmd = q_cmd
+            return q_cmd, self.phase, self.radius_cm
+        # the cap has stopped: the next guard fires a little below where it stands
+        self._guard = None
+        self._floor = min(self._floor, cap_angle - math.radians(c.guard_rearm_deg))
+        key = math.floor(self.phase - self.w_start)
+        if _since(self.phase % 1.0, self.w_start) < self.w_len and self._released_key != key:
+            self._released_key = key  # the window is over
+            self.release_t = t
+            if c.guard_resume_end:
+                self.phase = self.w_start + key + self.w_len
+        # from the lifted posture onto the manifold's, as after a release's lift-off
+        self._lift_off = (t - c.release_ik_s, self.phase, q_lift, q_lift)
+        return None
+
+    def _localise(self, q: np.ndarray, touching: dict[str, bool]) -> None:
+        """The cap's centre from the grasp's touching tips, and the posture shift to it."""
+        ik = _release_ik()
+        tips = {k: v for k, v in ik.tip_positions(q).items() if k in IK_TIPS}
+        offset = _rim_offset(tips, touching, self.radius_cm, balanced=True)
+        if offset is None:
+            return
+        self.centre[:2] += offset
+        move = self.config.localise_gain * offset
+        goals = {k: p + np.array([move[0], move[1], 0.0]) for k, p in tips.items()}
+        # the difference of two solves, so the IK's own residual is not part of the shift
+        stay = ik.solve(tips, q, iterations=30)
+        self._shift_q = ik.solve(goals, q, iterations=30) - stay
+
     def _lifted(self, q: np.ndarray, touching: dict[str, bool]) -> np.ndarray:
         """The posture with every fingertip moved radially off the cap by ``release_out_mm``
         and up by ``release_up_mm``. The cap's centre is known only nominally (the bottle
@@ -310,17 +417,9 @@ class ClosedLoopTurn:
             k: v for k, v in ik.tip_positions(np.asarray(q, dtype=float)).items() if k in IK_TIPS
         }
         centre = CAP_CENTRE.copy()
-        on = [k for k, v in touching.items() if v and k in tips]
-        if on:
-            r = self.radius_cm / 100.0
-            shifts = []
-            for k in on:
-                d = tips[k][:2] - centre[:2]
-                n = float(np.linalg.norm(d))
-                if n > 1e-6:
-                    shifts.append(tips[k][:2] - r * d / n - centre[:2])
-            if shifts:  # at most the bottle offset the perturbations allow
-                centre[:2] += np.clip(np.mean(shifts, axis=0), -0.006, 0.006)
+        offset = _rim_offset(tips, touching, self.radius_cm)
+        if offset is not None:
+            centre[:2] += offset
         goals = {}
         for k, p in tips.items():
             d = p[:2] - centre[:2]
@@ -330,6 +429,30 @@ class ClosedLoopTurn:
             g[2] += c.release_up_mm / 1000.0
             goals[k] = g
         return ik.solve(goals, np.asarray(q, dtype=float), iterations=30)
+
+
+def _rim_offset(
+    tips: dict[str, np.ndarray], touching: dict[str, bool], radius_cm: float, balanced: bool = False
+) -> np.ndarray | None:
+    """The cap centre's (x, y) offset from the nominal one [m] implied by the touching tips
+    lying on a rim of ``radius_cm``, or None without a touching tip. ``balanced``: the
+    thumb's estimate and the fingers' mean count alike (they err oppositely)."""
+    r = radius_cm / 100.0
+    shifts: dict[str, np.ndarray] = {}
+    for k, v in touching.items():
+        if v and k in tips:
+            d = tips[k][:2] - CAP_CENTRE[:2]
+            n = float(np.linalg.norm(d))
+            if n > 1e-6:
+                shifts[k] = tips[k][:2] - r * d / n - CAP_CENTRE[:2]
+    if not shifts:
+        return None
+    fingers = [v for k, v in shifts.items() if k != "th"]
+    if balanced and "th" in shifts and fingers:
+        mean = 0.5 * (shifts["th"] + np.mean(fingers, axis=0))
+    else:
+        mean = np.mean(list(shifts.values()), axis=0)
+    return np.clip(mean, -0.006, 0.006)  # at most the bottle offset the perturbations allow
 
 
 @lru_cache(maxsize=1)

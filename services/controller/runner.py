@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from services.controller.closed_loop import ClosedLoopTurn
+from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn
 from services.controller.grasp_phases import radius_at_phase
 from services.controller.policy import (
     CommandClock,
@@ -41,6 +41,10 @@ from shared.hand_model import JOINT_NAMES
 from shared.messages import HandState
 
 log = logging.getLogger("mm.controller")
+_FINGER_JOINTS = {
+    tip: [i for i, n in enumerate(JOINT_NAMES) if n.startswith(tip.upper())]
+    for tip in ("ff", "mf", "rf", "lf", "th")
+}  # the joints of each finger
 
 
 class ControllerError(OperationError):
@@ -133,14 +137,20 @@ class _Telemetry:
 
 
 class TurnRunner:
-    """``stop``: when set, the run ends at the next state with a ControllerError (shutdown)."""
+    """``stop``: when set, the run ends at the next state with a ControllerError (shutdown).
+    ``closed``: the closed loop's knobs (its defaults unless given)."""
 
     def __init__(
-        self, link: HandLink, settings: ControllerSettings, stop: threading.Event | None = None
+        self,
+        link: HandLink,
+        settings: ControllerSettings,
+        stop: threading.Event | None = None,
+        closed: ClosedLoopConfig | None = None,
     ) -> None:
         self.link = link
         self.settings = settings
         self.stop = stop
+        self.closed = closed or ClosedLoopConfig()
         self.telemetry = _Telemetry()
         self.command_times: list[float] = []
         self._clock = CommandClock(settings.rate_hz)
@@ -170,6 +180,27 @@ class TurnRunner:
         if self._clock.due(state.t):
             self.link.send(q_cmd)
             self.command_times.append(state.t)
+
+    def _freeze_touching(
+        self, q: np.ndarray, state: HandState, back_rad: float, frozen: dict[int, float]
+    ) -> np.ndarray:
+        """The grasp's command with the tips that touch the cap held where they are once it
+        has gone back by ``grasp_freeze_deg``: closing on, a tip that meets an off-centre
+        cap before the opposing ones (and the tracker's offset) winds it back."""
+        if back_rad > np.radians(self.closed.grasp_freeze_deg):
+            for tip, on in state.touching().items():
+                if on and (tip != "th" or self.closed.grasp_freeze_thumb):
+                    for j in _FINGER_JOINTS[tip]:
+                        if j not in frozen:
+                            frozen[j] = float(state.q[j])
+                            self._tracker.offset[j] = 0.0
+        if not frozen:
+            return q
+        q = np.array(q, dtype=float)
+        for j, v in frozen.items():
+            q[j] = v
+            self._tracker.offset[j] = 0.0
+        return q
 
     # --- the procedure ---------------------------------------------------------------------------
     def run(
@@ -208,6 +239,7 @@ class TurnRunner:
         contact_since: float | None = None
         hold: tuple[np.ndarray, float, float] | None = None
         caps: list[float] = []  # cap angle of every state from the first contact on
+        frozen: dict[int, float] = {}  # joint -> value held while the cap creeps back
         while True:
             state = self._state()
             if caps or any(state.touching().values()):
@@ -231,6 +263,8 @@ class TurnRunner:
                     )
             else:
                 q, phase, r = hold
+            if closed_loop and caps and not (hold is not None and self.closed.grasp_unfreeze):
+                q = self._freeze_touching(q, state, max(caps) - caps[-1], frozen)
             self._command(state, q, "grasp", phase, r)
             if hold is not None and state.t - contact_since >= self.settings.settle_s:
                 break
@@ -267,6 +301,7 @@ class TurnRunner:
             loop = ClosedLoopTurn(
                 plan, manifold, phase0=phase_g, phase_commanded=grasp_phase_cmd, radius_cm=turn_radius,
                 cycle_s=self.settings.cycle_s / speed, cycles=cycles,
+                cap_best=max(caps) if caps else None, config=self.closed,
             )  # fmt: skip
             grip_offset = self._tracker.offset.copy()
             while True:
@@ -285,7 +320,7 @@ class TurnRunner:
                 self._command(state, q, "turn", phase, r_cmd)
                 if loop.done:
                     break
-            regrasps = loop.regrasps
+            regrasps = loop.regrasps + loop.guards  # a guard lets go and grasps anew
             if loop.estimate_cm is not None:  # the contact window's projections
                 radius = loop.estimate_cm
             turn_radius = loop.radius_cm

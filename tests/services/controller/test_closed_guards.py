@@ -1,0 +1,103 @@
+"""The closed loop's second-round mechanisms (docs/controller.md, "Closed loop"): the
+backward guard and localising the cap at the grasp (both off: no better on the tuning
+seeds), and freezing the touching tips in the grasp (on). Each is checked to do what it
+says, on the suite's real manifold and the hand's real kinematics / physics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.controller import cap
+from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn, _release_ik
+from services.controller.grasp_phases import find_grasp_phases
+from services.controller.policy import GraspPlan
+from shared.capturn import CapTurnCycle
+from shared.scene import CAP_CENTRE
+
+RADIUS = 2.5
+SEED_CREEP = 34  # the thumb meets the off-centre cap first
+ALL = {"th": True, "ff": True, "mf": True, "rf": True, "lf": False}
+
+
+def _loop(manifold, config: ClosedLoopConfig, phase0: float | None = None) -> ClosedLoopTurn:
+    phases = find_grasp_phases(manifold)
+    lo, hi = manifold.radius_range
+    plan = GraspPlan(manifold, q_start=np.zeros(24), phase_pre=phases.pre,
+                     phase_contact=phases.contact, r_open=hi + 0.5, r_closed=lo - 2.0,
+                     r_data_min=lo, r_data_max=hi)  # fmt: skip
+    return ClosedLoopTurn(plan, manifold, phase0=phases.contact if phase0 is None else phase0,
+                          radius_cm=RADIUS, cycle_s=2.0, cycles=1, config=config)  # fmt: skip
+
+
+def _axis_mm(q: np.ndarray) -> dict[str, float]:
+    tips = _release_ik().tip_positions(q)
+    return {k: 1000 * float(np.linalg.norm(tips[k][:2] - CAP_CENTRE[:2])) for k in ALL if ALL[k]}
+
+
+def test_the_guard_lifts_the_tips_off_and_stands_still_while_the_cap_falls(
+    structured_manifold,
+) -> None:
+    config = ClosedLoopConfig(guard_deg=2.0, guard_resume_end=False)
+    loop = _loop(structured_manifold, config)
+    dt, t = 0.002, 0.0
+    q = loop.plan.posture(loop.phase, RADIUS)  # the measured posture: on the manifold
+    for _ in range(20):  # the cap at its best: the cycle goes on
+        t += dt
+        loop.step(t, q, 0.0, ALL)
+    assert loop.guards == 0 and loop.phase > loop.phase0
+    # the cap falls 3 deg over 60 ms: past 2 deg the guard fires
+    for k in range(30):
+        t += dt
+        q_cmd, phase, _ = loop.step(t, q, -math.radians(0.1 * (k + 1)), ALL)
+    assert loop.guards == 1 and loop.reset_tracking  # the pressing offset goes
+    held_at = phase
+    # it lifts every tip off the cap (out from the axis) and holds, time standing still
+    for _ in range(int(0.5 * config.guard_min_s / dt)):  # past the lift, within the hold
+        t += dt
+        q_cmd, phase, _ = loop.step(t, q, -math.radians(3.0), ALL)
+        assert phase == held_at
+    before, after = _axis_mm(q), _axis_mm(q_cmd)
+    for tip in before:
+        assert after[tip] - before[tip] > 0.5 * config.release_out_mm, (tip, before, after)
+    # the cap has stopped: the cycle goes on, and the guard is re-armed below the cap
+    for _ in range(int(config.guard_min_s / dt)):
+        t += dt
+        _, phase, _ = loop.step(t, q, -math.radians(3.0), ALL)
+    assert phase > held_at and loop.guards == 1
+
+
+def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
+    structured_manifold,
+) -> None:
+    """On a demonstrator posture squeezing a centred 2.5 cm cap, the touching tips put the
+    cap within a millimetre of its nominal centre, and the posture shift moves every
+    fingertip by that estimate."""
+    q = CapTurnCycle(cap_radius_cm=RADIUS).posture_at(0.5)
+    loop = _loop(structured_manifold, ClosedLoopConfig(localise=True))
+    loop._localise(q, ALL)
+    offset = loop.centre[:2] - CAP_CENTRE[:2]
+    assert np.linalg.norm(offset) < 0.001, offset
+    assert loop._shift_q is not None
+    ik = _release_ik()
+    before, after = ik.tip_positions(q), ik.tip_positions(q + loop._shift_q)
+    for k in ("th", "ff", "mf", "rf"):
+        assert np.linalg.norm(after[k][:2] - before[k][:2] - offset) < 3e-4, k
+
+
+def test_freezing_the_touching_tips_bounds_the_grasp_s_creep(
+    structured_manifold, default_dataset
+) -> None:
+    """A scene whose thumb meets the off-centre cap first (seed 34: bottle 1 mm off, r 2.54):
+    closing on, it winds the cap back; frozen once the cap is 2.5 deg back (the default) it
+    goes back less."""
+    settings = cap.TrialSettings(perturb="default", cycles=1,
+                                 demonstrated=cap.demonstrated_degrees(default_dataset))  # fmt: skip
+    outcome = {}
+    for name, config in (("free", ClosedLoopConfig(grasp_freeze_deg=math.inf)),
+                         ("frozen", ClosedLoopConfig())):  # fmt: skip
+        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
+        outcome[name] = cap.run_trial(backend, SEED_CREEP, "structured-closed", settings)
+    assert all(t.error is None for t in outcome.values())
+    assert outcome["frozen"].max_backward_deg < outcome["free"].max_backward_deg, outcome
