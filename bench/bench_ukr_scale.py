@@ -4,8 +4,8 @@ The data are a smooth synthetic 2-parameter family in D = 24 (``shared.ukr._synt
 sequences of 40 samples, each with its own radius in [1.5, 3.5] and time warp, noise
 0.02), fitted by ``UKR(n_components=2)`` with default settings (PCA initialisation with
 its scale search, leave-one-out, L-BFGS up to 200 iterations), the measurement of issue
-18.  Every N runs in a fresh subprocess, so its peak resident memory (``ru_maxrss``) is
-its own; ``tracemalloc`` is not used because it slows numpy's many small allocations.
+18.  Every N runs in a fresh subprocess, so its peak resident memory (``VmHWM``, not
+``ru_maxrss``, which keeps the spawning process's size across ``exec``) is its own; ``tracemalloc`` is not used because it slows numpy's many small allocations.
 Prints a markdown table and the growth exponent (least-squares slope of log time over
 log N); no timings are asserted anywhere.
 
@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -33,6 +32,8 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
+
+from shared.util import rss_mb
 
 SIZES = (1000, 2000, 5000, 10_000, 20_000)
 D, N_PER_SEQUENCE = 24, 40
@@ -65,7 +66,7 @@ def _child(n: int, kernel: str) -> dict:
         return out
 
     objective_module._Problem.__call__ = counted
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss0 = rss_mb(field="VmHWM")
     c, t = time.process_time(), time.perf_counter()
     model = UKR(n_components=2, kernel=kernel).fit(data.Y, sequence_ids=data.sequence_ids)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -74,7 +75,7 @@ def _child(n: int, kernel: str) -> dict:
         "kernel": kernel,
         "fit_s": wall,
         "cpu_s": cpu,
-        "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "rss_mb": rss_mb(field="VmHWM"),
         "rss_before_mb": rss0,
         "n_iter": model.n_iter_,
         "objective_start": float(model.objective_history_[0]),

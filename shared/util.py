@@ -51,11 +51,13 @@ def positive_float(value: Any, name: str, error: type[InputError] = InputError) 
     return v
 
 
-def rss_mb(pid: int | str = "self") -> float:
+def rss_mb(pid: int | str = "self", field: str = "VmRSS") -> float:
     """Resident set size of process ``pid`` (default: this one) [MiB], from
-    ``/proc/<pid>/status`` (Linux); RuntimeError if it has none (a zombie)."""
+    ``/proc/<pid>/status`` (Linux); ``field="VmHWM"``: its peak. RuntimeError if it has
+    none (a zombie). (The peak of ``getrusage``'s ``ru_maxrss`` survives ``exec``: a
+    child spawned by a big process starts with its parent's size as its "peak".)"""
     with open(f"/proc/{pid}/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
+    raise RuntimeError(f"no {field} for pid {pid}")
