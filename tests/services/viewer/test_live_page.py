@@ -1,6 +1,6 @@
 """The live page end to end: router + physics (real time, so the hand moves) + the viewer
-(``python -m services.viewer``) + headless Chromium. Two screenshots at least one second of
-simulation time apart: the hand is drawn (white hand pixels in the frame) and has moved.
+(``python -m services.viewer``) + headless Chromium. Screenshots 0.5 and 1 s of
+simulation time after a first: the hand is drawn (white hand pixels in the frame) and has moved.
 
 Set ``MM_TEST_LIVE_SCREENSHOTS=<dir>`` to keep the screenshots (docs/demo/live-*.png were
 made that way).
@@ -124,29 +124,39 @@ def test_the_live_page_shows_the_hand_moving(
                 " return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"
             )
             first = browser.screenshot(tmp_path / f"live-{task}-1.png")
-            # one second of simulation time later, not a blind sleep
-            browser.wait_for(f"window.liveview.frameTime >= {t1 + 1.0}", 20, "a newer frame")
-            t2 = browser.evaluate("window.liveview.frameTime")
-            second = browser.screenshot(tmp_path / f"live-{task}-2.png")
+            # 0.5 and 1 s of simulation time later, not a blind sleep: the swing is periodic
+            # (1.5 s), so at one offset some phase gives two poses alike (a CI run: 0.7 %
+            # of the pixels changed); at the two offsets never the same phase
+            later = []
+            for dt in (0.5, 1.0):
+                browser.wait_for(f"window.liveview.frameTime >= {t1 + dt}", 20, "a newer frame")
+                later.append((browser.evaluate("window.liveview.frameTime"),
+                              browser.screenshot(tmp_path / f"live-{task}-{dt:g}.png")))  # fmt: skip
             plotted = browser.evaluate("window.liveview.states")
             status = browser.evaluate("document.getElementById('status').textContent")
             assert viewer.alive(), viewer.output[-3000:]
         assert physics.alive(), physics.output[-3000:]
 
-    a, b = _hand_pixels(first, box), _hand_pixels(second, box)
+    a = _hand_pixels(first, box)
     assert a.shape[0] > 100 and a.shape[1] > 100, box
-    hand_a, hand_b = _hand_coloured(task, a), _hand_coloured(task, b)
+    hand_a = _hand_coloured(task, a)
+    moves = []
+    for t2, shot in later:
+        b = _hand_pixels(shot, box)
+        moves.append((float((np.abs(a - b).max(axis=2) > 40).mean()), t2, b))
+    _, t2, b = max(moves, key=lambda m: m[0])
+    hand_b = _hand_coloured(task, b)
     assert hand_a.mean() > 0.01 and hand_b.mean() > 0.01, "no hand drawn"
     changed = np.abs(a - b).max(axis=2) > 40
     assert changed.mean() > 0.01, f"nothing moved between t={t1} and t={t2} s"
     # what moved is the hand: most changed pixels are hand-coloured in one of the shots
     assert ((hand_a | hand_b) & changed).sum() > 0.5 * changed.sum()
-    assert t2 >= t1 + 1.0  # the same sum the page was waited on (4.6 - 3.6 < 1.0 in floats)
+    assert later[-1][0] >= t1 + 1.0  # the sum the page was waited on (4.6 - 3.6 < 1.0 in floats)
     assert plotted > 20, "the plots got no states"
     assert tasks.get(task).title in status
     if SHOTS:
         Path(SHOTS).mkdir(parents=True, exist_ok=True)
-        for shot in (first, second):
+        for shot in (first, *(shot for _, shot in later)):
             shutil.copy(shot, Path(SHOTS) / shot.name)
 
 
