@@ -277,43 +277,30 @@ class _FingerVariables:
     among them) with a coupled pair (J1, J0) as one variable moving both (J0 = k J1)."""
 
     site: int
-    joints: np.ndarray  # the joint moved by each variable (J1 for a coupled pair)
-    dofs: np.ndarray  # their columns in the Jacobian
-    coupled: np.ndarray  # variables that also move a J0
-    coupled_joints: np.ndarray  # that J0
-    coupled_dofs: np.ndarray
-    eye: np.ndarray
-    jsel: slice | np.ndarray  # ``joints`` (a slice if contiguous)
-    dsel: slice | np.ndarray  # ``dofs`` (a slice if contiguous)
+    jsel: slice | np.ndarray  # the joint each variable moves (J1 for a pair); a slice if contiguous
+    dsel: slice | np.ndarray  # their columns in the Jacobian
     pairs: tuple[tuple[int, int, int], ...]  # (variable, its J0, the J0's dof) per pair
+    eye: np.ndarray
 
     @classmethod
     def of(cls, scene: sc.Scene, tip: str) -> _FingerVariables:
-        prefix = tip.upper()
         coupled_pair = tip != "th"  # the thumb's J0 is a variable of its own
         joints = [
-            hm.joint_index(n)
-            for n in hm.JOINT_NAMES
-            if n.startswith(prefix) and not (coupled_pair and n.endswith("J0"))
-        ]
-        coupled = [
-            v for v, j in enumerate(joints) if coupled_pair and hm.JOINT_NAMES[j].endswith("J1")
-        ]
-        coupled_joints = [hm.joint_index(f"{prefix}J0") for _ in coupled]
+            j for j in hm.finger_joints(tip)
+            if not (coupled_pair and hm.JOINT_NAMES[j].endswith("J0"))
+        ]  # fmt: skip
+        j0 = hm.joint_index(f"{tip.upper()}J0")
+        pairs = tuple(
+            (v, j0, int(scene.joint_dof[j0]))
+            for v, j in enumerate(joints)
+            if coupled_pair and hm.JOINT_NAMES[j].endswith("J1")
+        )
         return cls(
             site=scene.tip_sites[tip],
-            joints=np.array(joints),
-            dofs=np.array([scene.joint_dof[j] for j in joints]),
-            coupled=np.array(coupled, dtype=int),
-            coupled_joints=np.array(coupled_joints, dtype=int),
-            coupled_dofs=np.array([scene.joint_dof[j] for j in coupled_joints], dtype=int),
-            eye=np.eye(len(joints)),
             jsel=_as_slice(joints),
             dsel=_as_slice([scene.joint_dof[j] for j in joints]),
-            pairs=tuple(
-                (int(v), int(j0), int(scene.joint_dof[j0]))
-                for v, j0 in zip(coupled, coupled_joints, strict=True)
-            ),
+            pairs=pairs,
+            eye=np.eye(len(joints)),
         )
 
 

@@ -233,8 +233,11 @@ class BehaviourCloning:
         # The fitted network's arrays, for :meth:`action` (what the pipeline's predict
         # computes, without its ~1 ms of input validation per call: one call per env step)
         scaler, mlp = self.model[0], self.model[-1]
-        if mlp.activation != "relu" or mlp.out_activation_ != "identity":  # pragma: no cover
-            raise AssertionError((mlp.activation, mlp.out_activation_))
+        if mlp.activation != "relu" or mlp.out_activation_ != "identity":
+            raise ValueError(
+                f"BehaviourCloning.action computes relu hidden layers and an identity output; "
+                f"the network has {mlp.activation} / {mlp.out_activation_}"
+            )
         self._mean, self._scale = scaler.mean_, scaler.scale_
         self._layers = list(zip(mlp.coefs_, mlp.intercepts_, strict=True))
 

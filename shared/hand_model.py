@@ -39,6 +39,13 @@ JOINT_RANGES.setflags(write=False)
 FINGERTIPS: tuple[str, ...] = ("ff", "mf", "rf", "lf", "th")
 
 
+def finger_joints(tip: str) -> list[int]:
+    """Indices of the joints of finger ``tip`` (one of FINGERTIPS), J4..J0 in posture order."""
+    if tip not in FINGERTIPS:
+        raise ValueError(f"unknown finger {tip!r}; one of {', '.join(FINGERTIPS)}")
+    return [i for i, n in enumerate(JOINT_NAMES) if n.startswith(tip.upper())]
+
+
 def joint_index(name: str) -> int:
     """Index of a joint in the 24-D posture; accepts ``FFJ3`` or ``robot0:FFJ3``.
 

@@ -108,12 +108,12 @@ class ClosedLoopConfig:
     # bottle's offset; every commanded posture is shifted by the joint change (IK, once,
     # at the grasp posture) that moves each fingertip by it
     localise: bool = False
+    localise_gain: float = 1.0  # share of the estimated offset the fingertips move by
     # the grasp: the cap this far below its best since the first contact freezes every
     # touching tip where it is, its pressing offset dropped, while the rest closes on
     grasp_freeze_deg: float = 2.5
     grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
     grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
-    localise_gain: float = 1.0  # share of the estimated offset the fingertips move by
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):

@@ -37,14 +37,11 @@ from services.controller.policy import (
 )
 from services.controller.settings import ControllerSettings
 from shared.errors import OperationError
-from shared.hand_model import JOINT_NAMES
+from shared.hand_model import FINGERTIPS, JOINT_NAMES, finger_joints
 from shared.messages import HandState
 
 log = logging.getLogger("mm.controller")
-_FINGER_JOINTS = {
-    tip: [i for i, n in enumerate(JOINT_NAMES) if n.startswith(tip.upper())]
-    for tip in ("ff", "mf", "rf", "lf", "th")
-}  # the joints of each finger
+_FINGER_JOINTS = {tip: finger_joints(tip) for tip in FINGERTIPS}
 
 
 class ControllerError(OperationError):

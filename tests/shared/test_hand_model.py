@@ -151,3 +151,12 @@ def test_shadow_order_names_the_missing_and_repeated_joints() -> None:
 def test_four_shadow_axes_are_reversed() -> None:
     reversed_ = [hm.SHADOW_JOINT_NAMES[i] for i in np.flatnonzero(hm.SHADOW_SIGNS < 0)]
     assert reversed_ == ["rh_FFJ4", "rh_MFJ4", "rh_THJ2", "rh_THJ1"]
+
+
+def test_finger_joints_cover_every_finger_joint_once() -> None:
+    joints = [j for tip in hm.FINGERTIPS for j in hm.finger_joints(tip)]
+    assert len(joints) == len(set(joints))
+    assert {hm.JOINT_NAMES[j][:2] for j in joints} == {t.upper() for t in hm.FINGERTIPS}
+    assert set(joints) == {j for j, n in enumerate(hm.JOINT_NAMES) if not n.startswith("WR")}
+    with pytest.raises(ValueError, match="unknown finger"):
+        hm.finger_joints("xx")
