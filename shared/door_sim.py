@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import threading
 import warnings
 from typing import Any
 
@@ -27,9 +28,16 @@ from shared.tasks import door_opening as door
 N_POSTURE = len(door.JOINT_NAMES)
 
 
+#: make_env swaps the process-wide sys.stdout/stderr and warning filters while it runs:
+#: two threads at once would leave one's stand-ins in place (the in-process evaluation's
+#: workers lost the command's JSON output that way)
+_QUIET_LOCK = threading.Lock()
+
+
 def make_env() -> Any:
     """A fresh ``AdroitHandDoorEnv`` (quietly: the package prints a notice at import)."""
     with (
+        _QUIET_LOCK,
         contextlib.redirect_stdout(io.StringIO()),
         contextlib.redirect_stderr(io.StringIO()),
         warnings.catch_warnings(),

@@ -8,11 +8,15 @@ that need a real recorded dataset without starting services.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 from shared import scene as sc
 from shared.messages import HandState, ResetRequest
 from shared.sim import HandSim
+from shared.tasks import Task
 
 
 class LocalPhysics:
@@ -34,3 +38,42 @@ class LocalPhysics:
             self.sim.step(n_steps)
             return [self.sim.state()] if sample is None or len(sample) else []
         return self.sim.run(np.asarray(targets), n_steps, sample)[1]
+
+
+class LocalTaskPhysics:
+    """A lockstep physics service's ``reset`` and ``step`` for a task simulation without a
+    batch runner (the door, :class:`shared.door_sim.DoorSim`), in this process: per
+    request what :class:`services.physics.core.PhysicsCore` does (one simulation, reset
+    for each scene; each target set and held ``n_steps``; the states after the sampled
+    targets). States are the simulation's own float64 values, as the binary step reply
+    carries them, so a trial run here is the trial run through the bus."""
+
+    def __init__(self, task: Task) -> None:
+        self.task = task
+        self.sim: Any = None
+
+    def reset(self, request: Any) -> Any:
+        if self.sim is None:
+            self.sim = self.task.sim_class().from_request(request)
+        else:
+            self.sim.reset_to(request)
+        return self.sim.describe()
+
+    def step(
+        self, targets: Any, n_steps: int, sample: Sequence[int] | None = None
+    ) -> list[HandState]:
+        if self.sim is None:
+            raise RuntimeError("reset() first")
+        rows = np.asarray(targets, dtype=np.float64)
+        if not rows.size:  # hold the last target (the step request's semantics)
+            self.sim.step(n_steps)
+            return [self.sim.state()] if sample is None or len(sample) else []
+        rows = rows.reshape(len(rows), -1)
+        wanted = set(range(len(rows)) if sample is None else (int(i) for i in sample))
+        states = []
+        for i, q in enumerate(rows):
+            self.sim.set_target(q)
+            self.sim.step(n_steps)
+            if i in wanted:
+                states.append(self.sim.state())
+        return states

@@ -75,6 +75,14 @@ def policies(
     """The methods asked for (see :data:`METHODS`), built from the same demonstrations;
     ``manifolds``: the stored ones the manifold methods use (``manifold``,
     ``manifold-human``)."""
+    return {m: build() for m, build in policy_builders(manifolds, demos, methods, seed).items()}
+
+
+def policy_builders(
+    manifolds: dict[str, Manifold], demos: list[DoorDemo], methods: list[str], seed: int = 0
+) -> dict[str, Callable[[], Policy]]:
+    """What :func:`policies` calls for each method, to build them later or elsewhere (the
+    in-process evaluation fits BC while the other methods' trials run)."""
     builders: dict[str, Callable[[], Policy]] = {
         "manifold": lambda: ManifoldDoorPolicy(manifolds["manifold"]),
         "manifold-human": lambda: ManifoldDoorPolicy(manifolds["manifold-human"]),
@@ -84,7 +92,7 @@ def policies(
         "promp": lambda: PlanPolicy(promp_plan(demos)),
         "bc": lambda: BCPolicy(BehaviourCloning(demos, seed=seed)),
     }
-    return {m: builders[m]() for m in methods}
+    return {m: builders[m] for m in methods}
 
 
 METHODS = (
@@ -150,5 +158,6 @@ __all__ = [
     "Trial",
     "door_position",
     "policies",
+    "policy_builders",
     "run_trial",
 ]

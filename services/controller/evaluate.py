@@ -22,8 +22,10 @@ import json
 import logging
 import re
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,7 @@ from shared import dapg, keys, tasks
 from shared.bus import BusError, open_session
 from shared.door_learning import VENDORED_FILE, prepare
 from shared.errors import ManifoldsError
+from shared.local_physics import LocalTaskPhysics
 from shared.physics_client import PhysicsClient
 from shared.physics_workers import PhysicsWorkers
 from shared.settings import BusSettings, load
@@ -104,15 +107,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="write the first success and first failure of each method as "
         "DIR/<method>-<success|failure>.npz (qpos per step, door position, seed) for replays",
     )
+    parser.add_argument("--runner", default="bus", choices=["bus", "inprocess"],
+                        help="bus: the physics (and, cap-turning, controller) services "
+                        "(default); inprocess: the physics logic in this process (the same "
+                        "trials; the manifolds still come from the store)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help="door-opening, --runner inprocess: trials on N threads, each "
+                        "with its own simulation (the same outcomes; 1)")  # fmt: skip
     cap_opts = parser.add_argument_group("cap-turning")
     cap_opts.add_argument("--perturb", default="default", choices=list(cap_task.PERTURBATION_LEVELS),
                           help="perturbation level of the trials' scenes (default)")  # fmt: skip
     cap_opts.add_argument("--cycles", type=int, default=3, help="turning cycles per trial (3)")
     cap_opts.add_argument("--dataset", default=None, help="the demonstrations the manifolds were "
                           f"trained on: success threshold and ProMP ({evaluate_cap.DEFAULT_DATASET})")  # fmt: skip
-    cap_opts.add_argument("--runner", default="bus", choices=["bus", "inprocess"],
-                          help="bus: physics, store and controller services (default); "
-                          "inprocess: the physics logic in this process")  # fmt: skip
     cap_opts.add_argument("--trials-file", default=None, metavar="JSON",
                           help=f"every trial, for re-analysis ({evaluate_cap.DEFAULT_TRIALS_FILE})")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
@@ -238,6 +245,80 @@ def evaluate(
     return EvaluationRun(results, dict(sorted(workers.items())))
 
 
+def evaluate_inprocess(
+    task: tasks.Task,
+    builders: dict[str, Callable[[], door_methods.Policy]],
+    seeds: list[int],
+    progress: Any = None,
+    workers: int = 1,
+) -> EvaluationRun:
+    """The same trials as :func:`evaluate`, on the task's simulation in this process
+    (:class:`shared.local_physics.LocalTaskPhysics`, what a lockstep physics worker does
+    per request), on ``workers`` threads: each with its own simulation and copy of the
+    policies, as each physics worker on the bus (MuJoCo's step runs without the GIL).
+    ``builders`` (:func:`door.policy_builders`) run on the same threads before the
+    trials, so the BC network's fit overlaps the other methods' trials."""
+    items = [DoorItem(name, seed) for name in builders for seed in seeds]
+    done = dict.fromkeys(builders, 0)
+    lock = threading.Lock()
+    local = threading.local()
+    t0 = time.perf_counter()
+
+    def trial(item: DoorItem, policy: Future) -> door_methods.Trial:
+        if not hasattr(local, "physics"):
+            local.physics, local.policies = LocalTaskPhysics(task), {}
+        if item.method not in local.policies:  # a worker's own copy (policies keep state)
+            local.policies[item.method] = copy.deepcopy(policy.result())
+        result = door_methods.run_trial(local.physics, local.policies[item.method], item.seed)
+        with lock:
+            done[item.method] += 1
+            if progress is not None:
+                progress(item.method, done[item.method], len(seeds))
+        return result
+
+    with ThreadPoolExecutor(max(1, workers), thread_name_prefix="door-trial") as pool:
+        # submitted first, so a trial never waits for a builder queued behind trials
+        built = {name: pool.submit(build) for name, build in builders.items()}
+        futures = [pool.submit(trial, item, built[item.method]) for item in items]
+        trials = [f.result() for f in futures]
+    results: dict[str, list[door_methods.Trial]] = {name: [] for name in builders}
+    for item, one in zip(items, trials, strict=True):
+        results[item.method].append(one)
+    for name, rows in results.items():
+        log.info("%s: %d/%d", name, sum(t.success for t in rows), len(rows))
+    log.info("%d trials in %.1f s in process (%d threads)", len(items),
+             time.perf_counter() - t0, workers)  # fmt: skip
+    return EvaluationRun(results, {"inprocess": len(items)})
+
+
+class _Refused(Exception):
+    """The run cannot start (a named hand of another task, no workers): exit code 2."""
+
+
+def _evaluate_bus(args: argparse.Namespace, task: tasks.Task, policies, seeds, progress):
+    with open_session(load(BusSettings)) as session:
+        for hand in args.hands or []:  # named ones: a wrong one is an error, not skipped
+            info = PhysicsClient(session, hand).info()
+            if info.task.get("name") != task.name:
+                raise _Refused(
+                    f"physics {hand} runs {info.task.get('name')}, not {task.name} "
+                    f"(start one: MM_PHYSICS_HAND={hand} MM_PHYSICS_TASK={task.name} "
+                    "MM_PHYSICS_CLOCK=lockstep python -m services.physics)"
+                )
+        with PhysicsWorkers(session, task.name, args.hands) as source:
+            try:
+                return evaluate(session, source, policies, seeds, progress,
+                                wait_s=args.wait, min_workers=args.min_workers)  # fmt: skip
+            except NoWorkers as exc:
+                refused = "; ".join(f"{h}: {why}" for h, why in source.refused.items())
+                raise _Refused(
+                    f"{exc}"
+                    + (f" (not used: {refused})" if refused else "")
+                    + f"\n(start one: MM_PHYSICS_HAND=rh0 MM_PHYSICS_TASK={task.name} "
+                    "MM_PHYSICS_CLOCK=lockstep python -m services.physics)"
+                ) from None
+
+
 def save_trajectories(results: dict[str, list[door_methods.Trial]], out: str | Path) -> dict:
     """The first success and the first failure of each method, as npz files."""
     out = Path(out)
@@ -286,6 +367,13 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.min_workers <= 1000:
         print("error: --min-workers must be within 1..1000", file=sys.stderr)
         return 2
+    if not 1 <= args.workers <= 64:
+        print("error: --workers must be within 1..64", file=sys.stderr)
+        return 2
+    if args.workers != 1 and (args.task != door.TASK or args.runner != "inprocess"):
+        print("error: --workers is for --task door-opening --runner inprocess (on the bus, "
+              "every physics worker found takes trials)", file=sys.stderr)  # fmt: skip
+        return 2
     if not 0 < args.wait <= 3600:
         print("error: --wait must be within 0..3600 s (above 0)", file=sys.stderr)
         return 2
@@ -324,7 +412,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if not args.json:
         print(f"building the baselines from {len(demos)} demonstrations ...", file=sys.stderr)
-    policies = door_methods.policies(manifolds, demos, args.methods, seed=args.seed)
+    builders = door_methods.policy_builders(manifolds, demos, args.methods, seed=args.seed)
     seeds = list(range(args.seed, args.seed + args.trials))
 
     def progress(name: str, done: int, total: int) -> None:
@@ -332,30 +420,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {name}: {done}/{total} trials", file=sys.stderr, flush=True)
 
     try:
-        with open_session(load(BusSettings)) as session:
-            for hand in args.hands or []:  # named ones: a wrong one is an error, not skipped
-                info = PhysicsClient(session, hand).info()
-                if info.task.get("name") != task.name:
-                    print(
-                        f"error: physics {hand} runs {info.task.get('name')}, not {task.name} "
-                        f"(start one: MM_PHYSICS_HAND={hand} MM_PHYSICS_TASK={task.name} "
-                        "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
-                        file=sys.stderr,
-                    )
-                    return 2
-            with PhysicsWorkers(session, task.name, args.hands) as source:
-                try:
-                    evaluation = evaluate(session, source, policies, seeds, progress,
-                                          wait_s=args.wait, min_workers=args.min_workers)  # fmt: skip
-                except NoWorkers as exc:
-                    refused = "; ".join(f"{h}: {why}" for h, why in source.refused.items())
-                    print(
-                        f"error: {exc}" + (f" (not used: {refused})" if refused else "")
-                        + f"\n(start one: MM_PHYSICS_HAND=rh0 MM_PHYSICS_TASK={task.name} "
-                        "MM_PHYSICS_CLOCK=lockstep python -m services.physics)",
-                        file=sys.stderr,
-                    )  # fmt: skip
-                    return 2
+        if args.runner == "inprocess":
+            evaluation = evaluate_inprocess(task, builders, seeds, progress, args.workers)
+        else:
+            policies = {m: build() for m, build in builders.items()}
+            evaluation = _evaluate_bus(args, task, policies, seeds, progress)
+    except _Refused as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -376,9 +448,13 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
+    where = (
+        "in process" if args.runner == "inprocess"
+        else f"on {len(evaluation.workers)} physics workers "
+        f"({', '.join(f'{h}: {n}' for h, n in evaluation.workers.items())} trials)"
+    )  # fmt: skip
     print(f"\n{task.name}: {args.trials} episodes per method, env seeds {seeds[0]}..{seeds[-1]}, "
-          f"on {len(evaluation.workers)} physics workers "
-          f"({', '.join(f'{h}: {n}' for h, n in evaluation.workers.items())} trials)")  # fmt: skip
+          f"{where}")  # fmt: skip
     print(
         "| method | opened | rate | 95 % Wilson | max hinge [rad] | steps to open | DAPG rule (>25 steps open) |"
     )

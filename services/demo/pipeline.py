@@ -1,12 +1,15 @@
 """The demo's stages, each with a progress bar and a timing.
 
 services -> record -> train -> baseline -> turn -> figures -> shutdown -> report, with
-two stages beside them (in threads, on physics of their own):
+three stages beside them (in threads, on physics of their own):
 
-* ``door`` from when the services are up (its lockstep door physics workers, its
-  own trainer and evaluator commands, at a lower CPU priority: nothing of the cap
+* ``door`` from when the services are up (its own trainer and evaluator commands, the
+  evaluation in process on the lockstep door physics, at a lower CPU priority: nothing of the cap
   task waits for it, and lockstep results do not depend on timing), joined before
   the shutdown;
+* ``trials`` from the end of ``train`` (the randomised cap-turning trials, in process on
+  the stored manifolds, lockstep, at the door's lower CPU priority), joined after
+  ``figures``;
 * ``playback`` beside ``turn``: the open-loop playbacks step the lockstep ``rec``
   physics, the turns the real-time ``rh`` physics and the controller.
 
@@ -168,16 +171,16 @@ class Pipeline:
                 self.stage_record(s)
             with p.stage("train") as s:
                 self.stage_train(s)
+            trials = self._beside("trials", self.stage_trials)
             with p.stage("baseline") as s:
                 self.stage_baseline(s)
             playback = self._beside("playback", self.stage_playback)
             with p.stage("turn") as s:
                 self.stage_turn(s)
             self._join(playback)
-            with p.stage("trials") as s:
-                self.stage_trials(s)
             with p.stage("figures") as s:
                 self.stage_figures(s)
+            self._join(trials)
             if door is not None:
                 p.line("waiting for the door stage")
                 self._join(door)
@@ -702,6 +705,7 @@ class Pipeline:
             "--seed", str(cfg.cap_seed), "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
             "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
+            nice=DOOR_NICE,
         ))  # fmt: skip
         report["plot"] = plot.name
         self.results["cap_trials"] = report
@@ -718,29 +722,28 @@ class Pipeline:
         cfg, system = self.cfg, self.system
         fig_dir = self.out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)
-        steps = 4
-        children = system.door_children()
-        # The workers start while the manifold trains (the training needs only the store).
-        system.launch(children)
+        steps = 3
         s.update(0, steps, "training the door manifold: 25 human demonstrations, 100 practice")
         trained, human = json.loads(
             system.run_cli("train", "--task", DOOR_TASK, "--json", nice=DOOR_NICE)
         )
-        s.update(1, steps, f"{len(children)} door physics workers (lockstep)")
-        system.wait_alive(children, cfg.timeout_s, self.stop)
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
             f"{trained['metrics']['lodo_rms_deg']:.2f} deg (ProMP "
             f"{trained['metrics']['lodo_rms_deg_promp']:.2f} deg)"
         )
-        s.update(2, steps, f"{cfg.door_trials} seeded episodes per method")
+        s.update(1, steps, f"{cfg.door_trials} seeded episodes per method (in process)")
         plot = fig_dir / "door-evaluation.png"
+        # In process: the same trials as on physics workers over the bus (their test), at
+        # two thirds of the CPU (no round trip per env step); two threads, so the BC fit and
+        # the trials use the second core when the cap stages leave it.
         report = json.loads(system.run_cli(
             "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
-            "--seed", str(cfg.door_seed), "--json", "--plot", str(plot),
+            "--seed", str(cfg.door_seed), "--runner", "inprocess", "--workers", "2", "--json",
+            "--plot", str(plot),
             "--trajectories", str(self.data / "door-trajectories"), nice=DOOR_NICE,
         ))  # fmt: skip
-        s.update(3, steps, "MP4 of a success and a failure of the manifold")
+        s.update(2, steps, "MP4 of a success and a failure of the manifold")
         videos = {}
         for outcome, path in report.get("trajectories", {}).get("manifold", {}).items():
             with np.load(path) as t:

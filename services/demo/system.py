@@ -15,11 +15,11 @@ Physics instances: ``rec`` (lockstep clock, hand ``rec``) for the datasource and
 the open-loop playback, and ``main`` (real-time clock at ``MM_PHYSICS_SPEED``, hand
 ``rh``) for the controller; the real-time one is started only when the turns need it,
 so it does not compete with the recording and training for the two cores. The door
-task has its own lockstep physics workers (hands ``door``, ``door1``, ...: the door
-evaluation's trial pool hands its episodes to whichever is free). The door's processes
-(its physics and its ``manifolds`` commands) run at a lower CPU priority
-(``DOOR_NICE``): they are lockstep, so their results do not depend on timing, while
-the real-time turns that may run beside them do.
+task's ``manifolds`` commands train and evaluate it in process (``--runner inprocess``:
+the lockstep physics logic in the command, the same trials as through physics workers
+on the bus, without a round trip per env step) at a lower CPU priority
+(``DOOR_NICE``): lockstep, so their results do not depend on timing, while the
+real-time turns that may run beside them do.
 """
 
 from __future__ import annotations
@@ -35,20 +35,13 @@ from pathlib import Path
 from shared.bus_access import LocalSecurity
 from shared.errors import UnavailableError
 from shared.supervisor import Child, Supervisor
-from shared.tasks.door_opening import TASK as DOOR_TASK
 
 log = logging.getLogger("mm.demo")
 
 REC_HAND = "rec"
 TURN_HAND = "rh"
-DOOR_HAND = "door"  # the hand id `manifolds evaluate --task door-opening` uses by default
-#: the door's lockstep physics workers: the closed-loop episodes are one round trip per
-#: env step, so the evaluation waits on latency more than on CPU: with three the 140
-#: trials of ``--trials 20`` took 38 s against 48 s with two (a busy 2-core machine),
-#: the same per-trial results
-DOOR_WORKERS = 3
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
-#: niceness of the door's processes, beside the real-time turns (see the module doc)
+#: niceness of the door's commands, beside the real-time turns (see the module doc)
 DOOR_NICE = 5
 #: who the demo itself is on a secured bus: it records, trains, turns and drives physics
 CLI_USER = "evaluation"
@@ -108,6 +101,13 @@ class DemoSystem:
             # A physics that died is seen by its process; a busy one only answers late.
             MM_DATASOURCE_STEP_TIMEOUT_S="180",
         )
+        if env.get("PYTHONDONTWRITEBYTECODE"):
+            # Nothing is compiled once and kept then: each of the dozen children compiled
+            # numpy, SciPy, MuJoCo, Zenoh, FastAPI and this project anew (about 2 s of CPU
+            # each). They share one bytecode cache in the data folder instead, outside the
+            # sources and the venv, which stay as the setting wants them.
+            del env["PYTHONDONTWRITEBYTECODE"]
+            env["PYTHONPYCACHEPREFIX"] = str(self.data_dir / "pycache")
         self.security = (
             LocalSecurity.prepare(self.data_dir / "secrets", "manifolds demo --secure")
             if secure
@@ -164,18 +164,6 @@ class DemoSystem:
             self._child("controller", "services.controller", "controller"),
         ]  # fmt: skip
 
-    def door_children(self, workers: int = DOOR_WORKERS) -> list[Child]:
-        """Lockstep physics workers of the door-opening task (the evaluation's episodes)."""
-        hands = [DOOR_HAND] + [f"{DOOR_HAND}{i}" for i in range(1, workers)]
-        return [
-            self._child(
-                f"physics-{hand}", "services.physics", "physics", hand, nice=DOOR_NICE,
-                MM_PHYSICS_HAND=hand, MM_PHYSICS_TASK=DOOR_TASK, MM_PHYSICS_CLOCK="lockstep",
-                MM_BUS_INSTANCE=hand,
-            )
-            for hand in hands
-        ]  # fmt: skip
-
     def run_cli(self, *args: str, timeout_s: float = 1800.0, nice: int = 0) -> str:
         """``manifolds <args>`` against this system; its stdout (ChildError if it fails).
 
@@ -202,7 +190,10 @@ class DemoSystem:
         finally:
             with self._lock:
                 self._commands.discard(proc)
-        (self.log_dir / f"manifolds-{args[0]}.log").write_text(stderr)
+        # one log per command and task (the two tasks' evaluations run side by side)
+        task = args[args.index("--task") + 1] if "--task" in args[:-1] else None
+        name = "-".join(filter(None, ("manifolds", args[0], task)))
+        (self.log_dir / f"{name}.log").write_text(stderr)
         if proc.returncode != 0:
             raise ChildError(f"manifolds {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{stderr[-2000:]}")  # fmt: skip

@@ -90,6 +90,26 @@ def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) 
     assert doors[0] == doors[1] == doors[2]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+    # in process (the physics logic here, no bus), on one thread and on two: the same
+    # trials, to the last bit
+    for workers in ("1", "2"):
+        res = _manifolds(services, "evaluate", "--trials", "2", "--seed", "3", "--methods",
+                         "manifold", "manifold-human", "replay-nearest", "--json",
+                         "--runner", "inprocess", "--workers", workers)  # fmt: skip
+        assert res.returncode == 0, res.stdout + res.stderr
+        local = json.loads(res.stdout)
+        assert local["workers"] == {"inprocess": 6}
+        for name, r in report["methods"].items():
+            assert local["methods"][name]["per_trial"] == r["per_trial"], (workers, name)
+
+
+def test_workers_are_for_the_inprocess_door_runner(services: dict[str, str]) -> None:
+    for extra in (["--workers", "2"], ["--workers", "2", "--task", "cap-turning",
+                                       "--runner", "inprocess"], ["--workers", "0"]):  # fmt: skip
+        res = _manifolds(services, "evaluate", "--trials", "1", *extra)
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert "--workers" in res.stderr
+
 
 def test_physics_of_another_task_is_refused(services: dict[str, str]) -> None:
     res = _manifolds(services, "evaluate", "--trials", "1", "--methods", "replay-nearest",

@@ -55,3 +55,19 @@ def test_children_stopped_early_are_not_reported_as_died(tmp_path) -> None:
         system.check()  # no ChildError: it was stopped on purpose
     finally:
         system.stop()
+
+
+def test_children_share_one_bytecode_cache_when_none_is_written(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    system = DemoSystem(tmp_path, physics_speed=1.0)
+    try:
+        assert "PYTHONDONTWRITEBYTECODE" not in system.env
+        cache = tmp_path / "pycache"
+        assert system.env["PYTHONPYCACHEPREFIX"] == str(cache)
+        system.run_cli("--help")  # a real child: it compiles what it imports into the cache
+        # the prefix holds each source's directory tree: <cache>/<repo>/services/cli/main.*.pyc
+        compiled = [p.relative_to(cache) for p in cache.rglob("*.pyc")]
+        assert any(p.parts[-3:-1] == ("services", "cli") and p.name.startswith("main.")
+                   for p in compiled), compiled[:20]  # fmt: skip
+    finally:
+        system.stop()
