@@ -37,6 +37,7 @@ import logging
 import math
 import shutil
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -249,6 +250,9 @@ class Pipeline:
             self.data, physics_speed=cfg.physics_speed, router_port=cfg.router_port,
             store_port=cfg.store_port, secure=cfg.secure,
         )  # fmt: skip
+        prefix = system.env.get("PYTHONPYCACHEPREFIX")
+        if prefix:  # this process too: its stages import what the children compile
+            sys.pycache_prefix, sys.dont_write_bytecode = prefix, False
         children = system.core_children()
         total = len(children) + 1
         s.update(0, total, f"router on {system.endpoint}")
@@ -747,9 +751,9 @@ class Pipeline:
         videos = {}
         for outcome, path in report.get("trajectories", {}).get("manifold", {}).items():
             with np.load(path) as t:
-                frames = render_replay(t["qpos"], t["door_pos"], size=(480, 360), every=2)
+                frames = render_replay(t["qpos"], t["door_pos"], size=(480, 360), every=4)
                 name = f"door-manifold-{outcome}.mp4"
-                render.write_mp4(frames, fig_dir / name, fps=50)
+                render.write_mp4(frames, fig_dir / name, fps=25)  # 50 frames of a 2 s episode
                 videos[outcome] = {"file": name, "seed": int(t["seed"]),
                                    "max_hinge": float(t["max_hinge"])}  # fmt: skip
         for m in report["methods"].values():
