@@ -240,7 +240,8 @@ class Controller:
         telemetry = None
         if request.telemetry:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
-            telemetry = Path(self.settings.telemetry_dir) / f"turn-{entry.name}-{stamp}.csv"
+            name = f"turn-{entry.name}-{self.settings.hand}-{stamp}.csv"  # controllers side by side
+            telemetry = Path(self.settings.telemetry_dir) / name
         runner = TurnRunner(link, self.settings, stop=self.stopping, deadline=deadline)
         try:  # the hand is ours for the turn: a recording cannot drive it underneath
             self.link.physics.acquire(LEASE_HOLDER, self.settings.lease_ttl_s)

@@ -225,11 +225,13 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 stop.wait()
             finally:
                 token.undeclare()
-                # a recording ends at its next sequence (~2 s) and replies while the
-                # session is still open
-                if recorder.busy.acquire(timeout=10):
-                    recorder.busy.release()
-        receiver.join(timeout=2)  # the closed session ended its channel
+                # No new request; the one under way (a recording ends at its next
+                # sequence, ~2 s) is answered while the session is still open: the
+                # receiver ends once its reply is out and the closed queryable's channel
+                # is empty. (Waiting on ``busy`` instead lost the reply in about one run
+                # of four: the handler frees it before the reply is sent.)
+                queryable.undeclare()
+                receiver.join(timeout=15)
     log.info("datasource stopped")
     return 0
 

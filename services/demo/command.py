@@ -31,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "--quick: cap-turning)")  # fmt: skip
     parser.add_argument("--door-trials", type=int, default=None,
                         help="door episodes per method (default 50, --quick 10)")  # fmt: skip
+    parser.add_argument("--cap-trials", type=int, default=None, metavar="N",
+                        help="randomised cap-turning trials per method (default 10, --quick "
+                        "2; 0: no trials stage)")  # fmt: skip
+    parser.add_argument("--turn-pairs", type=int, default=None, metavar="N",
+                        help="real-time physics + controller pairs the turns are spread over "
+                        "(default 1; more where the machine has cores to spare)")  # fmt: skip
     parser.add_argument("--secure", action="store_true",
                         help="an authenticated, access-controlled bus: credentials and router "
                         "config in OUT/data/secrets, each service under its own user")  # fmt: skip
@@ -47,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
             quick=args.quick, out=args.out, fresh=args.fresh, cycles=args.cycles,
             physics_speed=args.physics_speed, router_port=args.router_port,
             store_port=args.store_port, tasks=tuple(args.tasks) if args.tasks else None,
-            door_trials=args.door_trials, secure=args.secure,
+            door_trials=args.door_trials, cap_trials=args.cap_trials,
+            turn_pairs=args.turn_pairs, secure=args.secure,
         )  # fmt: skip
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

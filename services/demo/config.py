@@ -38,6 +38,12 @@ class DemoConfig:
     cap_trials: int = 10  # randomised cap-turning trials per method (manifolds evaluate)
     cap_seed: int = 1000
     cap_perturb: str = "default"
+    #: real-time physics + controller pairs (hands rh, rh1, ...) that share the turns. One
+    #: on two cores: two halved the turn stage (53 -> 33 s, cap task alone) but beside the
+    #: door and the trials starved the real-time controllers (net turning down by a third
+    #: at some radii; a quick run's structured turn failed in 2 of 3) and made the full
+    #: run slower (146 against 135 s); for machines with cores to spare
+    turn_pairs: int = 1
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -58,6 +64,12 @@ class DemoConfig:
         return cls(**{k: v for k, v in kw.items() if v is not None})
 
     def __post_init__(self) -> None:
+        if not 0 <= self.cap_trials <= 1000:
+            raise ValueError(f"cap trials must be within 0..1000, got {self.cap_trials}")
+        if not 1 <= self.door_trials <= 10_000:
+            raise ValueError(f"door trials must be within 1..10000, got {self.door_trials}")
+        if not 1 <= self.turn_pairs <= 8:
+            raise ValueError(f"turn pairs must be within 1..8, got {self.turn_pairs}")
         self.tasks = tuple(dict.fromkeys(self.tasks))
         unknown = set(self.tasks) - {CAP_TASK, DOOR_TASK}
         if unknown:

@@ -47,7 +47,7 @@ import numpy as np
 
 from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
-from services.demo.system import DOOR_NICE, REC_HAND, TURN_HAND, DemoSystem
+from services.demo.system import DOOR_NICE, REC_HAND, DemoSystem
 from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
@@ -136,9 +136,10 @@ class Pipeline:
         self.cfg = cfg
         self.out = Path(cfg.out).resolve()
         self.data = self.out / "data"
-        self.progress = Progress(
-            [st for st in STAGES if st != "door" or DOOR_TASK in cfg.tasks], stream=stream
-        )
+        skipped = {"door"} if DOOR_TASK not in cfg.tasks else set()
+        if not cfg.cap_trials:
+            skipped.add("trials")
+        self.progress = Progress([st for st in STAGES if st not in skipped], stream=stream)
         self.stop = threading.Event()
         self.results: dict[str, Any] = {"config": cfg.describe()}
         self.system: DemoSystem | None = None
@@ -172,7 +173,7 @@ class Pipeline:
                 self.stage_record(s)
             with p.stage("train") as s:
                 self.stage_train(s)
-            trials = self._beside("trials", self.stage_trials)
+            trials = self._beside("trials", self.stage_trials) if self.cfg.cap_trials else None
             with p.stage("baseline") as s:
                 self.stage_baseline(s)
             playback = self._beside("playback", self.stage_playback)
@@ -181,7 +182,8 @@ class Pipeline:
             self._join(playback)
             with p.stage("figures") as s:
                 self.stage_figures(s)
-            self._join(trials)
+            if trials is not None:
+                self._join(trials)
             if door is not None:
                 p.line("waiting for the door stage")
                 self._join(door)
@@ -573,20 +575,38 @@ class Pipeline:
             return tel is None or Path(tel).exists()
 
         todo = [j for j in jobs if not valid(cache.get(keys_[j]))]
-        children = []
+        children: list = []
+        hands: list[str] = []
         if todo:
-            children = self.system.turn_children()
-            s.update(0, len(jobs) + 1, f"starting physics ({cfg.physics_speed:g}x) and controller")
+            pairs = max(1, min(cfg.turn_pairs, len(todo)))
+            hands, children = self.system.turn_children(pairs)
+            s.update(0, len(jobs) + 1, f"starting {pairs} physics ({cfg.physics_speed:g}x) "
+                     "+ controller pairs")  # fmt: skip
             self.system.start(children, cfg.timeout_s, self.stop)
-            s.log(f"physics (real time x{cfg.physics_speed:g}, hand {TURN_HAND}) and controller up")
-        turns: dict[str, list] = {m: [] for m in cfg.methods}
-        failures = 0
-        for i, (m, r) in enumerate(jobs):
-            hit = cache.get(keys_[(m, r)])
-            if not valid(hit):
-                s.update(
-                    i + 1, len(jobs) + 1, f"{m}: grasp and turn r = {r:g} cm ({i + 1}/{len(jobs)})"
-                )
+            s.log(f"physics (real time x{cfg.physics_speed:g}) and controller up for hands "
+                  f"{', '.join(hands)}")  # fmt: skip
+        lock = threading.Lock()  # the cache file and the bar, from the pairs' threads
+        queue = list(todo)  # each pair takes the next turn when it is free
+        started = 0
+
+        errors: list[BaseException] = []
+
+        def turn_on(hand: str) -> None:
+            try:
+                turns_on(hand)
+            except BaseException as exc:  # noqa: BLE001 - raised again below
+                errors.append(exc)
+
+        def turns_on(hand: str) -> None:
+            nonlocal started
+            while not self.stop.is_set() and not errors:
+                with lock:
+                    if not queue:
+                        return
+                    m, r = queue.pop(0)
+                    started += 1
+                    s.update(started, len(jobs) + 1,
+                             f"{m}: grasp and turn r = {r:g} cm on {hand} ({started}/{len(todo)})")  # fmt: skip
                 request = TurnRequest(
                     manifold=self.base_name, method=m, cycles=cfg.cycles, speed=1.0,
                     telemetry=True,
@@ -595,7 +615,7 @@ class Pipeline:
                 try:
                     reply = retry(
                         lambda r=r, request=request: turn(
-                            self.system.session, request, hand=TURN_HAND, radius_cm=r
+                            self.system.session, request, hand=hand, radius_cm=r
                         ),
                         f"{m} at {r:g} cm", s, wait_s=5.0,
                     )  # fmt: skip
@@ -606,8 +626,26 @@ class Pipeline:
                         "error": str(exc).split("refused the request: ")[-1],
                     }
                 hit["turn_wall_s"] = time.monotonic() - t0
-                cache.put(keys_[(m, r)], hit)
-                self._check()
+                hit["hand"] = hand
+                with lock:
+                    cache.put(keys_[(m, r)], hit)
+
+        threads = [threading.Thread(target=turn_on, args=(h,), name=f"demo-turn-{h}", daemon=True)
+                   for h in hands]  # fmt: skip
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            for t in threads:
+                t.join(0.2)
+            self._check()  # a dead child ends the stage (stop is set by the caller)
+        if errors:
+            raise errors[0]
+        turns: dict[str, list] = {m: [] for m in cfg.methods}
+        failures = 0
+        for m, r in jobs:  # in the order of the methods and radii, whichever pair turned it
+            hit = cache.get(keys_[(m, r)])
+            if hit is None:
+                raise DemoError(f"no turn of {m} at {r:g} cm (stopped)")
             if hit.get("error") or not hit.get("success"):
                 failures += 1
             turns[m].append(hit)

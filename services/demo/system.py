@@ -40,6 +40,13 @@ log = logging.getLogger("mm.demo")
 
 REC_HAND = "rec"
 TURN_HAND = "rh"
+
+
+def turn_hands(pairs: int) -> list[str]:
+    """The hand ids of ``pairs`` turn pairs: ``rh``, ``rh1``, ``rh2``, ..."""
+    return [TURN_HAND] + [f"{TURN_HAND}{i}" for i in range(1, pairs)]
+
+
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
 #: niceness of the door's commands, beside the real-time turns (see the module doc)
 DOOR_NICE = 5
@@ -154,15 +161,23 @@ class DemoSystem:
             self._child("trainer", "services.trainer", "trainer"),
         ]  # fmt: skip
 
-    def turn_children(self) -> list[Child]:
-        return [
-            self._child(
-                "physics", "services.physics", "physics", "main",
-                MM_PHYSICS_HAND=TURN_HAND, MM_PHYSICS_CLOCK="realtime",
-                MM_PHYSICS_SPEED=f"{self.physics_speed:g}",
-            ),
-            self._child("controller", "services.controller", "controller"),
-        ]  # fmt: skip
+    def turn_children(self, pairs: int = 1) -> tuple[list[str], list[Child]]:
+        """(hand ids, children): ``pairs`` real-time physics + controller pairs, hands
+        ``rh``, ``rh1``, ... (the keys carry the hand, so the pairs do not meet)."""
+        hands = turn_hands(pairs)
+        children = []
+        for i, hand in enumerate(hands):
+            suffix = "" if i == 0 else str(i)
+            children += [
+                self._child(
+                    f"physics{suffix}", "services.physics", "physics", hand,
+                    MM_PHYSICS_HAND=hand, MM_PHYSICS_CLOCK="realtime",
+                    MM_PHYSICS_SPEED=f"{self.physics_speed:g}", MM_BUS_INSTANCE=hand,
+                ),
+                self._child(f"controller{suffix}", "services.controller", "controller", hand,
+                            MM_CONTROLLER_HAND=hand, MM_BUS_INSTANCE=hand),
+            ]  # fmt: skip
+        return hands, children
 
     def run_cli(self, *args: str, timeout_s: float = 1800.0, nice: int = 0) -> str:
         """``manifolds <args>`` against this system; its stdout (ChildError if it fails).

@@ -200,12 +200,10 @@ def test_sigterm_abandons_a_recording_with_an_error_reply(
         code = service.stop(signal.SIGTERM, timeout=15)
         worker.join(timeout=30)
     assert code == 0, service.output[-2000:]
-    # The service replies "shutting down" before it closes its session; in about one run of
-    # four here that reply is lost in the close and the client hears, at once, that the
-    # connection went while the query ran (a race in the shutdown, not fixed yet).
-    assert errors and (
-        "shutting down" in str(errors[0]) or "was lost while it ran" in str(errors[0])
-    )
+    # The service replies "shutting down" before it closes its session (the reply was lost
+    # in the close in about one run of four while the shutdown waited on the recorder's
+    # lock instead of the receiver's last reply)
+    assert errors and "shutting down" in str(errors[0]), errors
     assert "FATAL" not in service.output
 
 

@@ -71,3 +71,21 @@ def test_children_share_one_bytecode_cache_when_none_is_written(tmp_path, monkey
                    for p in compiled), compiled[:20]  # fmt: skip
     finally:
         system.stop()
+
+
+def test_turn_pairs_have_hands_and_processes_of_their_own(tmp_path) -> None:
+    system = DemoSystem(tmp_path, physics_speed=4.0)
+    try:
+        hands, children = system.turn_children(2)
+        assert hands == ["rh", "rh1"]
+        assert [c.name for c in children] == ["physics", "controller", "physics1", "controller1"]
+        for child, hand in zip(children, ["rh", "rh", "rh1", "rh1"], strict=True):
+            assert child.instance == hand and child.env["MM_BUS_INSTANCE"] == hand
+        assert (
+            children[0].env["MM_PHYSICS_HAND"] == "rh"
+            and children[2].env["MM_PHYSICS_HAND"] == "rh1"
+        )
+        assert children[3].env["MM_CONTROLLER_HAND"] == "rh1"
+        assert {c.env["MM_PHYSICS_CLOCK"] for c in children[::2]} == {"realtime"}
+    finally:
+        system.stop()
