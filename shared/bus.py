@@ -456,10 +456,14 @@ def serve(
     on_exit: Callable[[], None] | None = None,
     max_bytes: int = MAX_MESSAGE_BYTES,
     with_attachment: bool = False,
+    answering: threading.Lock | None = None,
 ) -> threading.Thread:
     """Answer the queries of a FifoChannel queryable one at a time, in a thread, until
     the session closes: ``handler(payload) -> reply bytes``
     (``handler(payload, attachment)`` with ``with_attachment``).
+
+    ``answering`` is held from a query's receipt until its reply is out: a service that
+    takes it before closing its session does not close under a reply on its way.
 
     A refusal is an error reply, never a dead loop: an :class:`~shared.errors.InputError`
     (a bad request) names its field, any other :class:`~shared.errors.ManifoldsError`
@@ -498,7 +502,11 @@ def serve(
                     query = queryable.recv()
                 except zenoh.ZError:
                     return  # channel closed: the session is shutting down
-                answer(query)
+                if answering is None:
+                    answer(query)
+                else:
+                    with answering:
+                        answer(query)
         finally:
             if on_exit is not None:
                 on_exit()

@@ -217,7 +217,9 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 keys.DATASOURCE_RECORD, zenoh.handlers.FifoChannel(16)
             )
             recorder = Recorder(session, settings, stop)
-            receiver = bus.serve(queryable, recorder, ENCODING_JSON, "datasource-record")
+            answering = threading.Lock()
+            receiver = bus.serve(queryable, recorder, ENCODING_JSON, "datasource-record",
+                                 answering=answering)  # fmt: skip
             token = bus.declare_alive(session, "datasource", bus_settings.instance)
             log.info("datasource ready (physics hand %s)", settings.hand)
             print(f"datasource ready {keys.DATASOURCE_RECORD}", flush=True)
@@ -225,13 +227,13 @@ def run(settings: DatasourceSettings, bus_settings: BusSettings) -> int:
                 stop.wait()
             finally:
                 token.undeclare()
-                # No new request; the one under way (a recording ends at its next
-                # sequence, ~2 s) is answered while the session is still open: the
-                # receiver ends once its reply is out and the closed queryable's channel
-                # is empty. (Waiting on ``busy`` instead lost the reply in about one run
-                # of four: the handler frees it before the reply is sent.)
-                queryable.undeclare()
-                receiver.join(timeout=15)
+                # The request under way (a recording ends at its next sequence, ~2 s) is
+                # answered while the session is still open: ``answering`` is free once its
+                # reply is out. (Waiting on the recorder's ``busy`` lost the reply in about
+                # one run of four: the handler frees it before the reply is sent.)
+                if answering.acquire(timeout=15):
+                    answering.release()
+        receiver.join(timeout=2)  # the closed session ended its channel
     log.info("datasource stopped")
     return 0
 
