@@ -17,6 +17,7 @@ import os
 import queue
 import sys
 import threading
+import time
 from collections.abc import Callable
 
 import zenoh
@@ -128,8 +129,11 @@ def run(settings: PhysicsSettings, bus: BusSettings, viewer: bool = False) -> in
             finally:
                 token.undeclare()
             threads[-1].stop()  # the render loop (its queue is ours, not a Zenoh channel)
-        for t in threads:  # the closed session ended their channels
-            t.join(timeout=2)
+        # the closed session ended their channels; one deadline for all (2 s each could add
+        # up past the launcher's 5 s grace, after which it SIGKILLs)
+        deadline = time.monotonic() + 2.0
+        for t in threads:
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
     log.info("physics stopped")
     return 0
 
