@@ -15,7 +15,7 @@ import numpy as np
 
 from shared import scene as sc
 from shared.messages import HandState, ResetRequest
-from shared.sim import HandSim
+from shared.sim import HandSim, run_rows
 from shared.tasks import Task
 
 
@@ -68,12 +68,4 @@ class LocalTaskPhysics:
         if not rows.size:  # hold the last target (the step request's semantics)
             self.sim.step(n_steps)
             return [self.sim.state()] if sample is None or len(sample) else []
-        rows = rows.reshape(len(rows), -1)
-        wanted = set(range(len(rows)) if sample is None else (int(i) for i in sample))
-        states = []
-        for i, q in enumerate(rows):
-            self.sim.set_target(q)
-            self.sim.step(n_steps)
-            if i in wanted:
-                states.append(self.sim.state())
-        return states
+        return run_rows(self.sim, rows.reshape(len(rows), -1), n_steps, sample)[1]

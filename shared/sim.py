@@ -100,6 +100,21 @@ def check_stable(data: mujoco.MjData, warnings_seen: int) -> int:
     return warnings
 
 
+def run_rows(sim, rows: np.ndarray, n_steps: int, sample, step=None) -> tuple[np.ndarray, list]:
+    """A step request on a task simulation without a batch runner (the door): each row set
+    as the target and held for ``n_steps`` (``step(n)``, default ``sim.step``), the state
+    after the rows in ``sample`` (default: every row). (indices, states)."""
+    want = np.arange(len(rows)) if sample is None else np.asarray(sample, dtype=np.intp)
+    wanted, states = set(want.tolist()), []
+    step = sim.step if step is None else step
+    for i, q in enumerate(rows):
+        sim.set_target(q)
+        step(n_steps)
+        if i in wanted:
+            states.append(sim.state())
+    return want, states
+
+
 # --- the simulation ----------------------------------------------------------------------
 class HandSim:
     """One scene's model and data; a step applies the current target.

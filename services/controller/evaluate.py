@@ -22,10 +22,9 @@ import json
 import logging
 import re
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,7 +46,7 @@ from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
 from shared.tasks import cap_turning as cap_task
 from shared.tasks import door_opening as door
-from shared.trial_pool import NoWorkers, WorkerLost, WorkerSource, run_trials
+from shared.trial_pool import NoWorkers, StaticWorkers, WorkerLost, WorkerSource, run_trials
 
 log = logging.getLogger("mm.evaluate")
 
@@ -165,7 +164,7 @@ class DoorWorker:
     """One physics hand and this worker's own copy of the (stateful) policies."""
 
     hand: str
-    physics: PhysicsClient
+    physics: PhysicsClient | LocalTaskPhysics  # a bus worker's or an in-process one's
     policies: dict[str, door_methods.Policy]
 
 
@@ -216,33 +215,8 @@ def evaluate(
     min_workers: int = 1,
 ) -> EvaluationRun:
     """Every method's trials at ``seeds``, handed to whichever worker of ``source`` is free."""
-    items = [DoorItem(name, seed) for name in policies for seed in seeds]
-    done = dict.fromkeys(policies, 0)
-    workers: dict[str, int] = {}
-
-    def on_trial(_index: int, item: DoorItem, _trial: door_methods.Trial, hand: str) -> None:
-        done[item.method] += 1
-        workers[hand] = workers.get(hand, 0) + 1
-        if progress is not None:
-            progress(item.method, done[item.method], len(seeds))
-
-    t0 = time.perf_counter()
-    trials = run_trials(
-        items,
-        source,
-        lambda hand: door_worker(session, hand, policies),
-        run_door_trial,
-        progress=on_trial,
-        wait_s=wait_s,
-        min_workers=min_workers,
-    )
-    results: dict[str, list[door_methods.Trial]] = {name: [] for name in policies}
-    for item, trial in zip(items, trials, strict=True):
-        results[item.method].append(trial)
-    for name, rows in results.items():
-        log.info("%s: %d/%d", name, sum(t.success for t in rows), len(rows))
-    log.info("%d trials in %.1f s on %s", len(items), time.perf_counter() - t0, workers)
-    return EvaluationRun(results, dict(sorted(workers.items())))
+    return _pool(list(policies), seeds, source, lambda hand: door_worker(session, hand, policies),
+                 run_door_trial, progress, wait_s=wait_s, min_workers=min_workers)  # fmt: skip
 
 
 def evaluate_inprocess(
@@ -252,43 +226,54 @@ def evaluate_inprocess(
     progress: Any = None,
     workers: int = 1,
 ) -> EvaluationRun:
-    """The same trials as :func:`evaluate`, on the task's simulation in this process
+    """The same trials as :func:`evaluate`, on ``workers`` in-process workers (threads of
+    the same trial pool): each with the task's simulation of its own
     (:class:`shared.local_physics.LocalTaskPhysics`, what a lockstep physics worker does
-    per request), on ``workers`` threads: each with its own simulation and copy of the
-    policies, as each physics worker on the bus (MuJoCo's step runs without the GIL).
-    ``builders`` (:func:`door.policy_builders`) run on the same threads before the
-    trials, so the BC network's fit overlaps the other methods' trials."""
-    items = [DoorItem(name, seed) for name in builders for seed in seeds]
-    done = dict.fromkeys(builders, 0)
-    lock = threading.Lock()
-    local = threading.local()
+    per request) and its own copy of the policies, as each physics worker on the bus
+    (MuJoCo's step runs without the GIL). ``builders`` (:func:`door.policy_builders`)
+    run one after another beside the trials, so the BC network's fit overlaps the other
+    methods' trials."""
+    with ThreadPoolExecutor(1, thread_name_prefix="door-policies") as building:
+        built = {name: building.submit(build) for name, build in builders.items()}
+
+        @contextmanager
+        def local_worker(name: str) -> Iterator[DoorWorker]:
+            yield DoorWorker(name, LocalTaskPhysics(task), {})
+
+        def run_one(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
+            if item.method not in worker.policies:  # its own copy (policies keep state)
+                worker.policies[item.method] = copy.deepcopy(built[item.method].result())
+            return door_methods.run_trial(worker.physics, worker.policies[item.method], item.seed)
+
+        names = [f"inprocess{i}" for i in range(max(1, workers))]
+        return _pool(list(builders), seeds, StaticWorkers(names), local_worker, run_one, progress)
+
+
+def _pool(
+    methods: list[str], seeds: list[int], source: WorkerSource, open_worker, run_one,
+    progress: Any = None, **pool: Any,
+) -> EvaluationRun:  # fmt: skip
+    """Every method's trials at ``seeds`` through :func:`shared.trial_pool.run_trials`,
+    grouped by method; ``progress(method, done, of)``."""
+    items = [DoorItem(name, seed) for name in methods for seed in seeds]
+    done = dict.fromkeys(methods, 0)
+    workers: dict[str, int] = {}
+
+    def on_trial(_index: int, item: DoorItem, _trial: door_methods.Trial, hand: str) -> None:
+        done[item.method] += 1
+        workers[hand] = workers.get(hand, 0) + 1
+        if progress is not None:
+            progress(item.method, done[item.method], len(seeds))
+
     t0 = time.perf_counter()
-
-    def trial(item: DoorItem, policy: Future) -> door_methods.Trial:
-        if not hasattr(local, "physics"):
-            local.physics, local.policies = LocalTaskPhysics(task), {}
-        if item.method not in local.policies:  # a worker's own copy (policies keep state)
-            local.policies[item.method] = copy.deepcopy(policy.result())
-        result = door_methods.run_trial(local.physics, local.policies[item.method], item.seed)
-        with lock:
-            done[item.method] += 1
-            if progress is not None:
-                progress(item.method, done[item.method], len(seeds))
-        return result
-
-    with ThreadPoolExecutor(max(1, workers), thread_name_prefix="door-trial") as pool:
-        # submitted first, so a trial never waits for a builder queued behind trials
-        built = {name: pool.submit(build) for name, build in builders.items()}
-        futures = [pool.submit(trial, item, built[item.method]) for item in items]
-        trials = [f.result() for f in futures]
-    results: dict[str, list[door_methods.Trial]] = {name: [] for name in builders}
-    for item, one in zip(items, trials, strict=True):
-        results[item.method].append(one)
+    trials = run_trials(items, source, open_worker, run_one, progress=on_trial, **pool)
+    results: dict[str, list[door_methods.Trial]] = {name: [] for name in methods}
+    for item, trial in zip(items, trials, strict=True):
+        results[item.method].append(trial)
     for name, rows in results.items():
         log.info("%s: %d/%d", name, sum(t.success for t in rows), len(rows))
-    log.info("%d trials in %.1f s in process (%d threads)", len(items),
-             time.perf_counter() - t0, workers)  # fmt: skip
-    return EvaluationRun(results, {"inprocess": len(items)})
+    log.info("%d trials in %.1f s on %s", len(items), time.perf_counter() - t0, workers)
+    return EvaluationRun(results, dict(sorted(workers.items())))
 
 
 class _Refused(Exception):
@@ -448,13 +433,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    where = (
-        "in process" if args.runner == "inprocess"
-        else f"on {len(evaluation.workers)} physics workers "
-        f"({', '.join(f'{h}: {n}' for h, n in evaluation.workers.items())} trials)"
-    )  # fmt: skip
+    kind = "in-process" if args.runner == "inprocess" else "physics"
     print(f"\n{task.name}: {args.trials} episodes per method, env seeds {seeds[0]}..{seeds[-1]}, "
-          f"{where}")  # fmt: skip
+          f"on {len(evaluation.workers)} {kind} workers "
+          f"({', '.join(f'{h}: {n}' for h, n in evaluation.workers.items())} trials)")  # fmt: skip
     print(
         "| method | opened | rate | 95 % Wilson | max hinge [rad] | steps to open | DAPG rule (>25 steps open) |"
     )

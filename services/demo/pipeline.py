@@ -40,6 +40,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -52,6 +53,7 @@ from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
 from shared.tasks.door_opening import TASK as DOOR_TASK
+from shared.trial_pool import StaticWorkers, run_trials
 
 log = logging.getLogger("mm.demo")
 
@@ -580,72 +582,45 @@ class Pipeline:
         if todo:
             pairs = max(1, min(cfg.turn_pairs, len(todo)))
             hands, children = self.system.turn_children(pairs)
-            s.update(0, len(jobs) + 1, f"starting {pairs} physics ({cfg.physics_speed:g}x) "
+            s.update(0, len(todo), f"starting {pairs} physics ({cfg.physics_speed:g}x) "
                      "+ controller pairs")  # fmt: skip
             self.system.start(children, cfg.timeout_s, self.stop)
             s.log(f"physics (real time x{cfg.physics_speed:g}) and controller up for hands "
                   f"{', '.join(hands)}")  # fmt: skip
-        lock = threading.Lock()  # the cache file and the bar, from the pairs' threads
-        queue = list(todo)  # each pair takes the next turn when it is free
-        started = 0
 
-        errors: list[BaseException] = []
-
-        def turn_on(hand: str) -> None:
+        def turn_on(hand: str, job: tuple[str, float]) -> dict:
+            m, r = job
+            request = TurnRequest(
+                manifold=self.base_name, method=m, cycles=cfg.cycles, speed=1.0, telemetry=True
+            )
+            t0 = time.monotonic()
             try:
-                turns_on(hand)
-            except BaseException as exc:  # noqa: BLE001 - raised again below
-                errors.append(exc)
-
-        def turns_on(hand: str) -> None:
-            nonlocal started
-            while not self.stop.is_set() and not errors:
-                with lock:
-                    if not queue:
-                        return
-                    m, r = queue.pop(0)
-                    started += 1
-                    s.update(started, len(jobs) + 1,
-                             f"{m}: grasp and turn r = {r:g} cm on {hand} ({started}/{len(todo)})")  # fmt: skip
-                request = TurnRequest(
-                    manifold=self.base_name, method=m, cycles=cfg.cycles, speed=1.0,
-                    telemetry=True,
+                reply = retry(
+                    lambda: turn(self.system.session, request, hand=hand, radius_cm=r),
+                    f"{m} at {r:g} cm", s, wait_s=5.0,
                 )  # fmt: skip
-                t0 = time.monotonic()
-                try:
-                    reply = retry(
-                        lambda r=r, request=request: turn(
-                            self.system.session, request, hand=hand, radius_cm=r
-                        ),
-                        f"{m} at {r:g} cm", s, wait_s=5.0,
-                    )  # fmt: skip
-                    hit = {"true_radius_cm": r, "error": None, **reply.model_dump(mode="json")}
-                except BusError as exc:
-                    hit = {
-                        "true_radius_cm": r,
-                        "error": str(exc).split("refused the request: ")[-1],
-                    }
-                hit["turn_wall_s"] = time.monotonic() - t0
-                hit["hand"] = hand
-                with lock:
-                    cache.put(keys_[(m, r)], hit)
+                hit = {"true_radius_cm": r, "error": None, **reply.model_dump(mode="json")}
+            except BusError as exc:
+                hit = {"true_radius_cm": r, "error": str(exc).split("refused the request: ")[-1]}
+            self._check()  # a dead child ends the stage (the pool raises it again)
+            return hit | {"turn_wall_s": time.monotonic() - t0, "hand": hand}
 
-        threads = [threading.Thread(target=turn_on, args=(h,), name=f"demo-turn-{h}", daemon=True)
-                   for h in hands]  # fmt: skip
-        for t in threads:
-            t.start()
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(0.2)
-            self._check()  # a dead child ends the stage (stop is set by the caller)
-        if errors:
-            raise errors[0]
+        finished = 0
+
+        def on_turn(_index: int, job: tuple[str, float], hit: dict, hand: str) -> None:
+            # one call at a time: the cache file and the bar need no lock of their own
+            nonlocal finished
+            finished += 1
+            cache.put(keys_[job], hit)
+            s.update(finished, len(todo), f"{job[0]}: r = {job[1]:g} cm turned on {hand} "
+                     f"({finished}/{len(todo)})")  # fmt: skip
+
+        # each pair takes the next turn when it is free (shared.trial_pool, as the evaluation)
+        run_trials(todo, StaticWorkers(hands), nullcontext, turn_on, progress=on_turn)
         turns: dict[str, list] = {m: [] for m in cfg.methods}
         failures = 0
         for m, r in jobs:  # in the order of the methods and radii, whichever pair turned it
             hit = cache.get(keys_[(m, r)])
-            if hit is None:
-                raise DemoError(f"no turn of {m} at {r:g} cm (stopped)")
             if hit.get("error") or not hit.get("success"):
                 failures += 1
             turns[m].append(hit)

@@ -54,7 +54,7 @@ from shared.messages.physics import (
     encode_states,
     is_frame,
 )
-from shared.sim import Blowup
+from shared.sim import Blowup, run_rows
 
 log = logging.getLogger("mm.physics")
 
@@ -440,14 +440,10 @@ class PhysicsCore:
         resets the scene and ends the request."""
         run = getattr(self.sim, "run", None)
         if run is None:  # a task simulation without a batch runner: one row at a time
-            want = np.arange(len(rows)) if sample is None else sample
-            wanted, states, blew = set(want.tolist()), [], False
-            for i, q in enumerate(rows):
-                self.sim.set_target(q)
-                blew = self._step(n_steps) or blew
-                if i in wanted:
-                    states.append(self.sim.state())
-            return want, states, blew
+            blew: list[bool] = []
+            want, states = run_rows(self.sim, rows, n_steps, sample,
+                                    step=lambda n: blew.append(self._step(n)))  # fmt: skip
+            return want, states, any(blew)
         try:
             index, states = run(rows, n_steps, sample)
             return index, states, False

@@ -98,7 +98,8 @@ def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) 
                          "--runner", "inprocess", "--workers", workers)  # fmt: skip
         assert res.returncode == 0, res.stdout + res.stderr
         local = json.loads(res.stdout)
-        assert local["workers"] == {"inprocess": 6}
+        assert set(local["workers"]) <= {"inprocess0", "inprocess1"}
+        assert sum(local["workers"].values()) == 6 and len(local["workers"]) <= int(workers)
         for name, r in report["methods"].items():
             assert local["methods"][name]["per_trial"] == r["per_trial"], (workers, name)
 
