@@ -43,15 +43,16 @@ from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     """The closed loop's knobs. Defaults: what measured best on the tuning seeds
-    (``--seed 0``, 40 trials, ``--perturb default``, in process, docs/controller.md):
-    the contact window, the Cartesian release (``release_ik``), holding the phase while
-    the cap falls back in the window (``back_hold_deg``), the grasp's own radius
-    (re-estimation off: the grasp's projection was the more accurate) and, in the grasp,
-    freezing the tips that touch once the cap has gone 2.5 deg back until the grip is made
-    (``grasp_freeze_deg``: 33/40 against 23/40 without). Waiting, slip regrasp, the early
-    release, the radius-coordinate lift, the release pause, the backward guard in every
-    phase (``guard_deg``) and localising the cap at the grasp (``localise``) are
-    implemented but off: each turned fewer trials."""
+    (``--seed 0``, 40 trials, ``--perturb default``, in process, on the manifolds of two
+    recordings; docs/controller.md): the contact window, the Cartesian release
+    (``release_ik``), holding the phase while the cap falls back in the window
+    (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
+    was the more accurate), in the grasp freezing the tips that touch once the cap has gone
+    2.5 deg back until the grip is made (``grasp_freeze_deg``), and in the turn localising
+    the cap from the grasp's contacts (``localise``, from 2 cm) and limiting each tip's
+    pressing force (``tip_force_limit_n``). Waiting, slip regrasp, the early release, the
+    radius-coordinate lift, the release pause and the backward guard in every phase
+    (``guard_deg``) are implemented but off: each turned fewer trials."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
@@ -79,6 +80,12 @@ class ClosedLoopConfig:
     reestimate: bool = False  # the grasp's projection measured better (docs/controller.md)
     back_hold_deg: float = 2.0  # the cap this far below its best in the window: hold and close
     back_wait_s: float = 0.5
+    # in the turn, a tip pressing harder than this lets its pressing offset go (decaying
+    # with time constant ``force_limit_tau_s``): the thumb, stronger than the fingers, pressed an
+    # off-centre cap with 12-16 N against their 0.5-1.5 N and wound it back as the fingers
+    # closed on at each window's start
+    tip_force_limit_n: float = 5.0
+    force_limit_tau_s: float = 0.08
     # the Cartesian release: at the window's end the phase stands still while every
     # fingertip moves straight out from the cap axis (and up), by IK; then the hand
     # blends back onto the manifold's return
@@ -107,8 +114,15 @@ class ClosedLoopConfig:
     # shift from the nominal rim (thumb side and finger side weighted alike) is the
     # bottle's offset; every commanded posture is shifted by the joint change (IK, once,
     # at the grasp posture) that moves each fingertip by it
-    localise: bool = False
+    localise: bool = True
     localise_gain: float = 1.0  # share of the estimated offset the fingertips move by
+    # the offset as the centre of a circle fitted through the touching tips (off: each
+    # tip's shift onto a rim of the estimated radius, which ignores the pads' thickness and
+    # erred by 2-4 mm across the opposition axis)
+    localise_circle: bool = True
+    # below this turn radius the shift broke more trials than it fixed (the oracle offset
+    # on the tuning seeds: the caps of 1.4-1.8 cm went back by 10-125 deg)
+    localise_min_cm: float = 2.0
     # the grasp: the cap this far below its best since the first contact freezes every
     # touching tip where it is, its pressing offset dropped, while the rest closes on
     grasp_freeze_deg: float = 2.5
@@ -395,9 +409,13 @@ class ClosedLoopTurn:
 
     def _localise(self, q: np.ndarray, touching: dict[str, bool]) -> None:
         """The cap's centre from the grasp's touching tips, and the posture shift to it."""
+        if self.radius_cm < self.config.localise_min_cm:
+            return
         ik = _release_ik()
         tips = {k: v for k, v in ik.tip_positions(q).items() if k in IK_TIPS}
-        offset = _rim_offset(tips, touching, self.radius_cm, balanced=True)
+        offset = _circle_offset(tips, touching) if self.config.localise_circle else None
+        if offset is None:
+            offset = _rim_offset(tips, touching, self.radius_cm, balanced=True)
         if offset is None:
             return
         self.centre[:2] += offset
@@ -453,6 +471,19 @@ def _rim_offset(
     else:
         mean = np.mean(list(shifts.values()), axis=0)
     return np.clip(mean, -0.006, 0.006)  # at most the bottle offset the perturbations allow
+
+
+def _circle_offset(tips: dict[str, np.ndarray], touching: dict[str, bool]) -> np.ndarray | None:
+    """The cap centre's (x, y) offset [m] as the centre of the circle through the touching
+    tips (radius free: the pads hold the tips a few millimetres off the rim), or None with
+    fewer than three."""
+    pts = np.array([tips[k][:2] for k, v in touching.items() if v and k in tips])
+    if len(pts) < 3:
+        return None
+    # algebraic (Kasa) fit: |p|^2 = 2 c.p + k, linear in (c, k)
+    a = np.column_stack([2.0 * pts, np.ones(len(pts))])
+    sol, *_ = np.linalg.lstsq(a, (pts**2).sum(axis=1), rcond=None)
+    return np.clip(sol[:2] - CAP_CENTRE[:2], -0.006, 0.006)
 
 
 @lru_cache(maxsize=1)

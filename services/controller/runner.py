@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import math
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -157,6 +158,7 @@ class TurnRunner:
         self._clock = CommandClock(settings.rate_hz)
         self._tracker = PostureTracker(len(JOINT_NAMES), settings.track_gain, settings.track_limit)
         self._record = False
+        self._force_t: float | None = None  # the last state the force limit saw
 
     # --- the clock -------------------------------------------------------------------------
     def _state(self) -> HandState:
@@ -185,6 +187,19 @@ class TurnRunner:
         if self._clock.due(state.t):
             self.link.send(q_cmd)
             self.command_times.append(state.t)
+
+    def _limit_force(self, state: HandState) -> None:
+        """A tip pressing harder than ``tip_force_limit_n`` lets its pressing offset go
+        (exponentially, time constant ``force_limit_tau_s``)."""
+        dt = 0.0 if self._force_t is None else max(0.0, state.t - self._force_t)
+        self._force_t = state.t
+        limit = self.closed.tip_force_limit_n
+        if math.isinf(limit) or dt == 0.0:
+            return
+        decay = math.exp(-dt / self.closed.force_limit_tau_s)
+        for tip, contact in state.contacts.items():
+            if contact.touching and contact.force > limit and tip in _FINGER_JOINTS:
+                self._tracker.offset[_FINGER_JOINTS[tip]] *= decay
 
     def _freeze_touching(
         self, q: np.ndarray, state: HandState, back_rad: float, frozen: dict[int, float]
@@ -322,6 +337,7 @@ class TurnRunner:
                     self._tracker.offset[:] = grip_offset
                 samples.append(Sample(state.t, phase, state.cap_angle, touching))
                 caps.append(float(state.cap_angle))
+                self._limit_force(state)
                 self._command(state, q, "turn", phase, r_cmd)
                 if loop.done:
                     break

@@ -1,6 +1,7 @@
 """The closed loop's second-round mechanisms (docs/controller.md, "Closed loop"): the
-backward guard and localising the cap at the grasp (both off: no better on the tuning
-seeds), and freezing the touching tips in the grasp (on). Each is checked to do what it
+backward guard (off: no better on the tuning seeds), localising the cap at the grasp (on
+since the third round, with the circle fit of test_closed_force.py; here each tip's rim
+offset, ``localise_circle`` off) and freezing the touching tips in the grasp (on). Each is checked to do what it
 says, on the suite's real manifold and the hand's real kinematics / physics."""
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
     cap within a millimetre of its nominal centre, and the posture shift moves every
     fingertip by that estimate."""
     q = CapTurnCycle(cap_radius_cm=RADIUS).posture_at(0.5)
-    loop = _loop(structured_manifold, ClosedLoopConfig(localise=True))
+    loop = _loop(structured_manifold, ClosedLoopConfig(localise_circle=False))
     loop._localise(q, ALL)
     offset = loop.centre[:2] - CAP_CENTRE[:2]
     assert np.linalg.norm(offset) < 0.001, offset
