@@ -15,7 +15,7 @@ import numpy as np
 
 from shared import scene as sc
 from shared.messages import HandState, ResetRequest
-from shared.sim import HandSim, run_rows
+from shared.sim import Blowup, HandSim, run_rows
 from shared.tasks import Task
 
 
@@ -65,7 +65,12 @@ class LocalTaskPhysics:
         if self.sim is None:
             raise RuntimeError("reset() first")
         rows = np.asarray(targets, dtype=np.float64)
-        if not rows.size:  # hold the last target (the step request's semantics)
-            self.sim.step(n_steps)
-            return [self.sim.state()] if sample is None or len(sample) else []
-        return run_rows(self.sim, rows.reshape(len(rows), -1), n_steps, sample)[1]
+        try:
+            if not rows.size:  # hold the last target (the step request's semantics)
+                self.sim.step(n_steps)
+                return [self.sim.state()] if sample is None or len(sample) else []
+            return run_rows(self.sim, rows.reshape(len(rows), -1), n_steps, sample)[1]
+        except Blowup as exc:
+            # as the physics service: the scene is reset and the request fails, naming why
+            self.sim.reset_to(self.sim.request)
+            raise Blowup(f"the {self.task.name} simulation blew up ({exc}); scene reset") from exc

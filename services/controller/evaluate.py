@@ -42,6 +42,7 @@ from shared.local_physics import LocalTaskPhysics
 from shared.physics_client import PhysicsClient
 from shared.physics_workers import PhysicsWorkers
 from shared.settings import BusSettings, load
+from shared.sim import Blowup
 from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
 from shared.tasks import cap_turning as cap_task
@@ -413,7 +414,7 @@ def run(args: argparse.Namespace) -> int:
     except _Refused as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except BusError as exc:
+    except (BusError, Blowup) as exc:  # a trial's own failure ends the run, one line
         print(f"error: {exc}", file=sys.stderr)
         return 1
     results = evaluation.results
