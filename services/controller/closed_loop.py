@@ -43,14 +43,16 @@ from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     """The closed loop's knobs. Defaults: what measured best on the tuning seeds
-    (``--seed 0``, 40 trials, ``--perturb default``, in process, on the manifolds of two
+    (``--seed 0``, 120 trials, ``--perturb default``, in process, on the manifolds of two
     recordings; docs/controller.md): the contact window, the Cartesian release
     (``release_ik``), holding the phase while the cap falls back in the window
     (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
     was the more accurate), in the grasp freezing the tips that touch once the cap has gone
-    2.5 deg back until the grip is made (``grasp_freeze_deg``), and in the turn localising
-    the cap from the grasp's contacts (``localise``, from 2 cm) and limiting each tip's
-    pressing force (``tip_force_limit_n``). Waiting, slip regrasp, the early release, the
+    2.5 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
+    closes on, ``grasp_freeze_follow``), ending the grasp's hold once its squeeze winds the
+    cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
+    contacts (``localise``, from 2 cm) and limiting each tip's pressing force, the command
+    giving way (``tip_force_limit_n``, ``force_yield``). Waiting, slip regrasp, the early release, the
     radius-coordinate lift, the release pause and the backward guard in every phase
     (``guard_deg``) are implemented but off: each turned fewer trials."""
 
@@ -84,8 +86,14 @@ class ClosedLoopConfig:
     # with time constant ``force_limit_tau_s``): the thumb, stronger than the fingers, pressed an
     # off-centre cap with 12-16 N against their 0.5-1.5 N and wound it back as the fingers
     # closed on at each window's start
-    tip_force_limit_n: float = 5.0
+    tip_force_limit_n: float = 8.0
     force_limit_tau_s: float = 0.08
+    # and its command gives way towards where the tip is, from a turn radius of
+    # force_yield_min_cm: the manifold's posture alone pressed the thumb into an
+    # off-centre cap with 30 N, and lifting off from that dragged it back 3-5 deg a cycle
+    # (the small caps, turned at a radius extrapolated beyond the data, need the squeeze)
+    force_yield: bool = True
+    force_yield_min_cm: float = 2.3
     # the Cartesian release: at the window's end the phase stands still while every
     # fingertip moves straight out from the cap axis (and up), by IK; then the hand
     # blends back onto the manifold's return
@@ -128,6 +136,11 @@ class ClosedLoopConfig:
     grasp_freeze_deg: float = 2.5
     grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
     grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
+    # a frozen tip off the cap closes on from where it is
+    grasp_freeze_follow: bool = True
+    # the grasp's hold: the cap this far below where it stood when the hold began ends the
+    # hold (the turn begins) instead of letting the squeeze wind it back for settle_s
+    hold_back_deg: float = 1.5
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):

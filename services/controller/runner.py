@@ -159,6 +159,8 @@ class TurnRunner:
         self._tracker = PostureTracker(len(JOINT_NAMES), settings.track_gain, settings.track_limit)
         self._record = False
         self._force_t: float | None = None  # the last state the force limit saw
+        self._freeze_anchor: dict[int, float] = {}  # frozen joint -> its last command
+        self._yield = np.zeros(len(JOINT_NAMES))  # the force limit's give in the command
 
     # --- the clock -------------------------------------------------------------------------
     def _state(self) -> HandState:
@@ -181,25 +183,33 @@ class TurnRunner:
                 )
 
     def _command(self, state: HandState, q: np.ndarray, stage: str, phase: float, r: float) -> None:
-        q_cmd = self._tracker.command(state.t, q, np.asarray(state.q))
+        q_cmd = self._tracker.command(state.t, q, np.asarray(state.q)) + self._yield
         if self._record:
             self.telemetry.add(stage, state, phase, r, q_cmd)
         if self._clock.due(state.t):
             self.link.send(q_cmd)
             self.command_times.append(state.t)
 
-    def _limit_force(self, state: HandState) -> None:
+    def _limit_force(self, state: HandState, desired: np.ndarray, give: bool = True) -> None:
         """A tip pressing harder than ``tip_force_limit_n`` lets its pressing offset go
-        (exponentially, time constant ``force_limit_tau_s``)."""
+        (exponentially, time constant ``force_limit_tau_s``); with ``force_yield`` its
+        command gives way further, towards where the tip is, and comes back (as fast) once
+        it presses less."""
         dt = 0.0 if self._force_t is None else max(0.0, state.t - self._force_t)
         self._force_t = state.t
         limit = self.closed.tip_force_limit_n
         if math.isinf(limit) or dt == 0.0:
             return
         decay = math.exp(-dt / self.closed.force_limit_tau_s)
+        over = np.zeros(len(self._yield), dtype=bool)
         for tip, contact in state.contacts.items():
             if contact.touching and contact.force > limit and tip in _FINGER_JOINTS:
                 self._tracker.offset[_FINGER_JOINTS[tip]] *= decay
+                over[_FINGER_JOINTS[tip]] = True
+        if self.closed.force_yield and give:
+            # the command the tracker would give, moved towards the measured posture
+            towards = np.asarray(state.q) - (desired + self._tracker.offset)
+            self._yield = decay * self._yield + (1.0 - decay) * np.where(over, towards, 0.0)
 
     def _freeze_touching(
         self, q: np.ndarray, state: HandState, back_rad: float, frozen: dict[int, float]
@@ -217,6 +227,18 @@ class TurnRunner:
         if not frozen:
             return q
         q = np.array(q, dtype=float)
+        if self.closed.grasp_freeze_follow:
+            # a frozen tip that has come off the cap closes on from where it is, by the
+            # command's own increments (no jump): frozen off the cap, the thumb kept the
+            # grip from forming while the wrist dragged the frozen fingers round it
+            touching = state.touching()
+            held = {j for tip, on in touching.items() if on and tip in _FINGER_JOINTS
+                    for j in _FINGER_JOINTS[tip]}  # fmt: skip
+            anchors = self._freeze_anchor
+            for j in frozen:
+                if j not in held and j in anchors:
+                    frozen[j] += q[j] - anchors[j]
+                anchors[j] = float(q[j])
         for j, v in frozen.items():
             q[j] = v
             self._tracker.offset[j] = 0.0
@@ -260,6 +282,7 @@ class TurnRunner:
         hold: tuple[np.ndarray, float, float] | None = None
         caps: list[float] = []  # cap angle of every state from the first contact on
         frozen: dict[int, float] = {}  # joint -> value held while the cap creeps back
+        cap_hold: float | None = None  # the cap angle when the hold began
         while True:
             state = self._state()
             if caps or any(state.touching().values()):
@@ -286,8 +309,12 @@ class TurnRunner:
             if closed_loop and caps and not (hold is not None and self.closed.grasp_unfreeze):
                 q = self._freeze_touching(q, state, max(caps) - caps[-1], frozen)
             self._command(state, q, "grasp", phase, r)
-            if hold is not None and state.t - contact_since >= self.settings.settle_s:
-                break
+            if hold is not None:
+                cap_hold = caps[-1] if cap_hold is None else cap_hold
+                if state.t - contact_since >= self.settings.settle_s:
+                    break
+                if closed_loop and cap_hold - caps[-1] > math.radians(self.closed.hold_back_deg):
+                    break
         grasp_state = state
         grasp_time = state.t - t_start
         # Radius and phase: pull the physics-corrected grasp posture onto the manifold.
@@ -337,7 +364,7 @@ class TurnRunner:
                     self._tracker.offset[:] = grip_offset
                 samples.append(Sample(state.t, phase, state.cap_angle, touching))
                 caps.append(float(state.cap_angle))
-                self._limit_force(state)
+                self._limit_force(state, q, give=loop.radius_cm >= self.closed.force_yield_min_cm)
                 self._command(state, q, "turn", phase, r_cmd)
                 if loop.done:
                     break

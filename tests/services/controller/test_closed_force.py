@@ -34,7 +34,7 @@ def test_a_tip_over_the_force_limit_lets_its_pressing_offset_go() -> None:
     turn._tracker.offset[:] = 0.1
     forces = {"th": 12.0, "ff": 1.0, "mf": 0.0, "rf": 4.9, "lf": 0.0}
     for k in range(21):  # 20 states 4 ms apart: 80 ms, one time constant
-        turn._limit_force(_state(forces, 1.0 + 0.004 * k))
+        turn._limit_force(_state(forces, 1.0 + 0.004 * k), np.zeros(24))
     decayed = 0.1 * math.exp(-0.08 / ClosedLoopConfig().force_limit_tau_s)
     assert np.allclose(turn._tracker.offset[finger_joints("th")], decayed)
     for tip in ("ff", "mf", "rf", "lf"):  # under the limit, or not touching: kept
@@ -43,7 +43,7 @@ def test_a_tip_over_the_force_limit_lets_its_pressing_offset_go() -> None:
                             closed=ClosedLoopConfig(tip_force_limit_n=math.inf))  # fmt: skip
     off._tracker.offset[:] = 0.1
     for k in range(2):
-        off._limit_force(_state(forces, 1.0 + 0.004 * k))
+        off._limit_force(_state(forces, 1.0 + 0.004 * k), np.zeros(24))
     assert np.allclose(off._tracker.offset, 0.1)
 
 

@@ -1,0 +1,106 @@
+"""The closed loop's fourth-round mechanisms (docs/controller.md, "Fourth round"): the
+grasp's hold ending once the squeeze winds the cap back, frozen tips that came off the cap
+closing on, and the force limit giving way in the command. Each is checked to do what it
+says: on hand states built here, and on a seeded, perturbed in-process trial with the
+suite's real manifold and physics."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+
+from services.controller.closed_loop import ClosedLoopConfig
+from services.controller.grasp_phases import find_grasp_phases
+from services.controller.local import LocalHandLink
+from services.controller.runner import TurnRunner
+from services.controller.settings import ControllerSettings
+from shared import scene as sc
+from shared.hand_model import finger_joints
+from shared.messages.physics import FingertipContact, HandState
+from shared.tasks.cap_turning import draw_perturbation
+
+SEED_HOLD = 32  # r 1.73 cm, bottle (2.6, 2.8) mm off: the hold's squeeze winds it back
+WRIST = [0, 1]
+
+
+def _state(t: float, q: np.ndarray, forces: dict[str, float], cap_deg: float = 0.0) -> HandState:
+    return HandState(
+        t=t, q=list(q), cap_angle=math.radians(cap_deg), cap_velocity=0.0,
+        contacts={k: FingertipContact(touching=f > 0, force=f) for k, f in forces.items()},
+    )  # fmt: skip
+
+
+def _hold_fall(manifold, seed: int, config: ClosedLoopConfig, tmp_path) -> tuple[float, float]:
+    """(deg the cap fell below where it was when the grasp's hold began, the hold's s)."""
+    link = LocalHandLink(sc.SceneParams(**draw_perturbation(seed, "default")))
+    phases = find_grasp_phases(manifold)
+    path = tmp_path / f"turn-{seed}.csv"
+    TurnRunner(link, ControllerSettings(), closed=config).run(
+        manifold, name="structured", version=None, periodic=manifold.is_periodic,
+        phase_pre=phases.pre, phase_contact=phases.contact, radius_range=manifold.radius_range,
+        cycles=1, closed_loop=True, telemetry_path=path,
+    )  # fmt: skip
+    with path.open() as f:
+        rows = [r for r in csv.DictReader(f) if r["stage"] == "grasp"]
+    radius = np.array([float(r["radius_cm"]) for r in rows])
+    caps = np.degrees([float(r["cap_angle"]) for r in rows])
+    start = len(rows) - 1
+    while start > 0 and radius[start - 1] == radius[-1]:  # the hold's radius stands still
+        start -= 1
+    return float(caps[start] - caps[start:].min()), float(rows[-1]["t"]) - float(rows[start]["t"])
+
+
+def test_the_hold_ends_once_the_squeeze_winds_the_cap_back(structured_manifold, tmp_path):
+    fall, held = _hold_fall(structured_manifold, SEED_HOLD, ClosedLoopConfig(), tmp_path)
+    free, full = _hold_fall(structured_manifold, SEED_HOLD,
+                            ClosedLoopConfig(hold_back_deg=math.inf), tmp_path)  # fmt: skip
+    assert free > 5.0 and full > ControllerSettings().settle_s - 0.05  # without: 8-9 deg
+    assert fall < ClosedLoopConfig().hold_back_deg + 0.2, fall  # with: ends at the line
+    assert held < full
+
+
+def test_a_frozen_tip_off_the_cap_closes_on_from_where_it_is() -> None:
+    turn = TurnRunner(None, ControllerSettings(), closed=ClosedLoopConfig())
+    th = finger_joints("th")
+    measured = np.full(24, 0.3)
+    command = np.full(24, 0.5)
+    frozen: dict[int, float] = {}
+    # the cap 3 deg back with the thumb on it: the thumb freezes where it is
+    touch = {"th": 1.0, "ff": 0.0, "mf": 0.0, "rf": 0.0, "lf": 0.0}
+    q = turn._freeze_touching(command, _state(0.0, measured, touch), math.radians(3), frozen)
+    assert np.allclose(q[th], 0.3) and np.allclose(np.delete(q, th), 0.5)
+    # still on it: held, though the closing command moves on
+    q = turn._freeze_touching(
+        command + 0.1, _state(0.004, measured, touch), math.radians(3), frozen
+    )
+    assert np.allclose(q[th], 0.3)
+    # off it: it moves by the command's own increments from there (no jump to the command)
+    off = dict(touch, th=0.0)
+    q = turn._freeze_touching(command + 0.15, _state(0.008, measured, off), math.radians(3), frozen)
+    assert np.allclose(q[th], 0.35)
+    q = turn._freeze_touching(command + 0.25, _state(0.012, measured, off), math.radians(3), frozen)
+    assert np.allclose(q[th], 0.45)
+    assert np.allclose(q[WRIST], command[WRIST] + 0.25)  # the wrist is not held (default)
+
+
+def test_the_force_limit_gives_way_towards_where_the_tip_is() -> None:
+    turn = TurnRunner(None, ControllerSettings(), closed=ClosedLoopConfig())
+    th = finger_joints("th")
+    desired = np.full(24, 0.6)
+    measured = np.full(24, 0.4)  # the cap holds every tip 0.2 rad short of the manifold
+    pressing = {"th": 12.0, "ff": 1.0, "mf": 1.0, "rf": 1.0, "lf": 0.0}
+    for k in range(250):  # 1 s of 4 ms states: many time constants
+        turn._limit_force(_state(1.0 + 0.004 * k, measured, pressing), desired)
+    command = turn._tracker.command(2.0, desired, measured) + turn._yield
+    assert np.allclose(command[th], measured[th], atol=0.01)  # the thumb stops pushing
+    assert np.allclose(np.delete(turn._yield, th), 0.0)  # the fingers under it press on
+    light = dict(pressing, th=2.0)
+    for k in range(250):  # pressing less: the give goes again, as fast
+        turn._limit_force(_state(2.0 + 0.004 * k, measured, light), desired)
+    assert np.allclose(turn._yield, 0.0, atol=1e-4)
+    small = TurnRunner(None, ControllerSettings(), closed=ClosedLoopConfig())
+    for k in range(25):  # a turn below force_yield_min_cm: the offset decays, no give
+        small._limit_force(_state(1.0 + 0.004 * k, measured, pressing), desired, give=False)
+    assert np.allclose(small._yield, 0.0)
