@@ -38,7 +38,7 @@ from services.controller.policy import (
 )
 from services.controller.settings import ControllerSettings
 from shared.errors import OperationError
-from shared.hand_model import FINGERTIPS, JOINT_NAMES, finger_joints
+from shared.hand_model import FINGERTIPS, JOINT_NAMES, clamp_to_ranges, finger_joints
 from shared.messages import HandState
 
 log = logging.getLogger("mm.controller")
@@ -183,7 +183,11 @@ class TurnRunner:
                 )
 
     def _command(self, state: HandState, q: np.ndarray, stage: str, phase: float, r: float) -> None:
-        q_cmd = self._tracker.command(state.t, q, np.asarray(state.q)) + self._yield
+        # within the joint ranges: physics clamps a target to them anyway (and refuses one
+        # far beyond), and the force limit's give can reach past them
+        q_cmd = clamp_to_ranges(
+            self._tracker.command(state.t, q, np.asarray(state.q)) + self._yield
+        )
         if self._record:
             self.telemetry.add(stage, state, phase, r, q_cmd)
         if self._clock.due(state.t):
