@@ -119,8 +119,9 @@ def main() -> None:
     print(
         "lift-offs, the cap's fall [deg]: " + ", ".join(f"{x:.2f}" for x in _lift_off_falls(rows))
     )
-    print(f"estimated radius {result.estimated_radius_cm:.2f} cm (true {scene['cap_radius_cm']:.2f}); "
-          f"net {result.net_rotation_deg:.1f} deg, largest backward {result.max_backward_deg:.1f} deg")  # fmt: skip
+    print(f"estimated radius {result.estimated_radius_cm:.2f} cm "
+          f"(true {scene['cap_radius_cm']:.2f}); net {result.net_rotation_deg:.1f} deg, "
+          f"largest backward {result.max_backward_deg:.1f} deg")  # fmt: skip
 
 
 if __name__ == "__main__":

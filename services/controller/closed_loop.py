@@ -52,9 +52,9 @@ class ClosedLoopConfig:
     closes on, ``grasp_freeze_follow``), ending the grasp's hold once its squeeze winds the
     cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
     contacts (``localise``, from 2 cm) and limiting each tip's pressing force, the command
-    giving way (``tip_force_limit_n``, ``force_yield``). Waiting, slip regrasp, the early release, the
-    radius-coordinate lift, the release pause and the backward guard in every phase
-    (``guard_deg``) are implemented but off: each turned fewer trials."""
+    giving way (``tip_force_limit_n``, ``force_yield``). Waiting, slip regrasp, the early
+    release, the radius-coordinate lift, the release pause and the backward guard in every
+    phase (``guard_deg``) are implemented but off: each turned fewer trials."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
