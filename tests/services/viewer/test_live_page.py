@@ -124,11 +124,13 @@ def test_the_live_page_shows_the_hand_moving(
                 " return {x: r.x, y: r.y, width: r.width, height: r.height}; })()"
             )
             first = browser.screenshot(tmp_path / f"live-{task}-1.png")
-            # 0.5 and 1 s of simulation time later, not a blind sleep: the swing is periodic
-            # (1.5 s), so at one offset some phase gives two poses alike (a CI run: 0.7 %
-            # of the pixels changed); at the two offsets never the same phase
+            # 0.25-1 s of simulation time later, not a blind sleep: the swing is periodic
+            # (1.5 s of wall time), so at one offset some phase gives two poses alike (a CI
+            # run: 0.7 % of the pixels changed), and under load simulation time may run behind
+            # wall time, so two offsets were not enough either (another: 0.9 % at the best
+            # of 0.5 and 1 s); four cover the period
             later = []
-            for dt in (0.5, 1.0):
+            for dt in (0.25, 0.5, 0.75, 1.0):
                 browser.wait_for(f"window.liveview.frameTime >= {t1 + dt}", 20, "a newer frame")
                 later.append((browser.evaluate("window.liveview.frameTime"),
                               browser.screenshot(tmp_path / f"live-{task}-{dt:g}.png")))  # fmt: skip
