@@ -48,11 +48,12 @@ class ClosedLoopConfig:
     (``release_ik``), holding the phase while the cap falls back in the window
     (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
     was the more accurate), in the grasp freezing the tips that touch once the cap has gone
-    2.5 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
+    1 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
     closes on, ``grasp_freeze_follow``), ending the grasp's hold once its squeeze winds the
     cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
-    contacts (``localise``, from 2 cm) and limiting each tip's pressing force, the command
-    giving way (``tip_force_limit_n``, ``force_yield``). Waiting, slip regrasp, the early
+    contacts (``localise``, from 2 cm), limiting each tip's pressing force, the command
+    giving way (``tip_force_limit_n``, ``force_yield``), and beyond the trained radii
+    turning at most ``extrapolate_max_cm`` past the border. Waiting, slip regrasp, the early
     release, the radius-coordinate lift, the release pause and the backward guard in every
     phase (``guard_deg``) are implemented but off: each turned fewer trials."""
 
@@ -133,7 +134,7 @@ class ClosedLoopConfig:
     localise_min_cm: float = 2.0
     # the grasp: the cap this far below its best since the first contact freezes every
     # touching tip where it is, its pressing offset dropped, while the rest closes on
-    grasp_freeze_deg: float = 2.5
+    grasp_freeze_deg: float = 1.0
     grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
     grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
     # a frozen tip off the cap closes on from where it is
@@ -141,6 +142,10 @@ class ClosedLoopConfig:
     # the grasp's hold: the cap this far below where it stood when the hold began ends the
     # hold (the turn begins) instead of letting the squeeze wind it back for settle_s
     hold_back_deg: float = 1.5
+    # beyond the trained border the turn radius goes at most this far out: the grasp
+    # closes on a small cap at a deeply extrapolated radius (0.5-0.8 cm for caps of
+    # 1.4-1.7), and turning there wound the cap back 20-120 deg
+    extrapolate_max_cm: float = 0.5
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):

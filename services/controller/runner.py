@@ -339,11 +339,15 @@ class TurnRunner:
         )  # fmt: skip
         # Turn: advance time at fixed radius.
         # A projection at the border of the trained radii says only "this far or beyond":
-        # then turn at the (extrapolated) radius the grasp closed at, if that lies beyond.
+        # then turn at the (extrapolated) radius the grasp closed at, if that lies beyond
+        # (the closed loop: at most ``extrapolate_max_cm`` beyond).
         turn_radius = radius
         r_hold = hold[2] if hold is not None else radius
         if (radius <= r_lo + 1e-6 and r_hold < r_lo) or (radius >= r_hi - 1e-6 and r_hold > r_hi):
             turn_radius = r_hold
+            if closed_loop:
+                reach = self.closed.extrapolate_max_cm
+                turn_radius = min(max(turn_radius, r_lo - reach), r_hi + reach)
         samples: list[Sample] = []
         regrasps = 0
         if closed_loop:

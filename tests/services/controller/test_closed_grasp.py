@@ -1,8 +1,9 @@
-"""The closed loop's fourth-round mechanisms (docs/controller.md, "Fourth round"): the
-grasp's hold ending once the squeeze winds the cap back, frozen tips that came off the cap
-closing on, and the force limit giving way in the command. Each is checked to do what it
-says: on hand states built here, and on a seeded, perturbed in-process trial with the
-suite's real manifold and physics."""
+"""The closed loop's fourth- and fifth-round mechanisms (docs/controller.md, "Fourth round",
+"Fifth round"): the grasp's hold ending once the squeeze winds the cap back, frozen tips
+that came off the cap closing on, the force limit giving way in the command, and the turn
+radius beyond the trained border bounded. Each is checked to do what it says: on hand
+states built here, and on a seeded, perturbed in-process trial with the suite's real
+manifold and physics."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import csv
 import math
 
 import numpy as np
+import pytest
 
+from services.controller import cap
 from services.controller.closed_loop import ClosedLoopConfig
 from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
@@ -22,6 +25,7 @@ from shared.messages.physics import FingertipContact, HandState
 from shared.tasks.cap_turning import draw_perturbation
 
 SEED_HOLD = 32  # r 1.73 cm, bottle (2.6, 2.8) mm off: the hold's squeeze winds it back
+SEED_SMALL = 7  # r 1.42 cm, below the trained radii: the grasp closes at an extrapolated one
 WRIST = [0, 1]
 
 
@@ -104,3 +108,19 @@ def test_the_force_limit_gives_way_towards_where_the_tip_is() -> None:
     for k in range(25):  # a turn below force_yield_min_cm: the offset decays, no give
         small._limit_force(_state(1.0 + 0.004 * k, measured, pressing), desired, give=False)
     assert np.allclose(small._yield, 0.0)
+
+
+def test_beyond_the_border_the_turn_radius_goes_at_most_extrapolate_max_cm_out(
+    structured_manifold,
+) -> None:
+    scene = draw_perturbation(SEED_SMALL, "default")
+    r_lo = structured_manifold.radius_range[0]
+    reach = ClosedLoopConfig().extrapolate_max_cm
+    turned = {}
+    for name, config in (("free", ClosedLoopConfig(extrapolate_max_cm=math.inf)),
+                         ("bounded", ClosedLoopConfig())):  # fmt: skip
+        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
+        turned[name] = backend.turn(scene, "structured-closed", cycles=1)
+    assert turned["free"]["estimated_radius_cm"] == pytest.approx(r_lo)  # "this far or beyond"
+    assert turned["free"]["turn_radius_cm"] < r_lo - reach  # the grasp closed deeper than that
+    assert turned["bounded"]["turn_radius_cm"] == pytest.approx(r_lo - reach)

@@ -91,7 +91,7 @@ def test_freezing_the_touching_tips_bounds_the_grasp_s_creep(
     structured_manifold, default_dataset
 ) -> None:
     """A scene whose thumb meets the off-centre cap first (seed 34: bottle 1 mm off, r 2.54):
-    closing on, it winds the cap back; frozen once the cap is 2.5 deg back (the default) it
+    closing on, it winds the cap back; frozen once the cap is 1 deg back (the default) it
     goes back less."""
     settings = cap.TrialSettings(perturb="default", cycles=1,
                                  demonstrated=cap.demonstrated_degrees(default_dataset))  # fmt: skip
