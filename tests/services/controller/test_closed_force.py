@@ -81,7 +81,10 @@ def test_localising_finds_the_bottle_offset_from_the_grasp(
     monkeypatch, structured_manifold, default_dataset
 ) -> None:
     _Noting.centres = []
-    config = ClosedLoopConfig()
+    # the grasp freeze as it was when this scene was picked (2.5 deg): the fifth round's
+    # 1 deg holds the tips sooner, and the circle through the same three touching tips
+    # lands 1.7 mm off here (RMS over seeds 0-39: x 0.65 / y 1.22 mm against 0.61 / 1.04)
+    config = ClosedLoopConfig(grasp_freeze_deg=2.5)
     monkeypatch.setattr(runner, "ClosedLoopTurn", functools.partial(_Noting, config=config))
     trial = _trial(structured_manifold, default_dataset, SEED_OFFSET, config, cycles=1)
     assert trial.error is None
@@ -95,9 +98,12 @@ def test_localising_finds_the_bottle_offset_from_the_grasp(
 def test_the_force_limit_keeps_the_thumb_from_winding_the_cap_back(
     structured_manifold, default_dataset
 ) -> None:
-    limited = _trial(structured_manifold, default_dataset, SEED_THUMB, ClosedLoopConfig())
+    # with the grasp freeze this scene was picked with (2.5 deg): without the limit, the
+    # fifth round's 1 deg freeze keeps it 2.7 deg back here
+    base = {"grasp_freeze_deg": 2.5}
+    limited = _trial(structured_manifold, default_dataset, SEED_THUMB, ClosedLoopConfig(**base))
     free = _trial(structured_manifold, default_dataset, SEED_THUMB,
-                  ClosedLoopConfig(tip_force_limit_n=math.inf))  # fmt: skip
+                  ClosedLoopConfig(**base, tip_force_limit_n=math.inf))  # fmt: skip
     assert limited.error is None and free.error is None
     assert free.max_backward_deg > cap.MAX_BACKWARD_DEG  # without it: over the line
     assert limited.max_backward_deg < cap.MAX_BACKWARD_DEG, limited

@@ -63,13 +63,13 @@ def test_the_release_lifts_off_without_turning_the_cap_back(
     assert trial.error is None
     drops = _lift_drops(log)
     assert len(drops) >= 2  # one release per contact window
-    # Under the success rule's 5 deg: measured here [0.0, 0.0, 2.8] (the last lift-off,
-    # at the end of the second cycle, is the one that moves the cap at all).
+    # Under the success rule's 5 deg: measured here [0.2, 0.0, 0.0].
     assert max(drops) < 5.0, drops
     # Not asserted: the trial's net rotation. On this scene (r = 1.41 cm, below the
-    # trained range; bottle 2 mm off) the cap ends 73.7 deg *back*: it goes back inside
-    # the contact windows (-50.7, -47.4 deg per cycle), not at the lift-offs; that is
-    # issue 15's open failure (docs/controller.md), not the release's.
+    # trained range; bottle 2 mm off) the cap turns +46.6 and +24.2 deg, but 9.9 deg back
+    # at the first window's start (the fourth round's defaults: 73.7 deg *back* in all),
+    # not at the lift-offs; the small caps are issue 15's open failure
+    # (docs/controller.md), not the release's.
 
 
 def test_the_lift_off_posture_moves_the_tips_out_and_up() -> None:
