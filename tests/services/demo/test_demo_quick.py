@@ -145,8 +145,8 @@ def test_numbers_are_finite_and_sane(results):
             # turned -2.3 / +0.1 deg while the others turned 7-17 a cycle; README notes
             # the same noise for the full demo, 17-18 of 18)
             assert all(not t.get("error") for t in turns), turns
-            short = [t for t in turns
-                     if not (t["success"] and all(d > TURNED_DEG for d in t["degrees_per_cycle"]))]  # fmt: skip
+            forward = [t["success"] and min(t["degrees_per_cycle"]) > TURNED_DEG for t in turns]
+            short = [t for t, ok in zip(turns, forward, strict=True) if not ok]
             assert len(short) <= 1, short
         for t in turns:
             if t.get("error"):  # a paper-method failure is reported with its reason
