@@ -17,6 +17,8 @@ HELP = "record, train, turn and report, end to end on one machine (writes report
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from services.demo.config import TURN_CLOCKS
+
     parser.add_argument("--quick", action="store_true",
                         help="3 radii x 3 sequences, turns at 3 radii, 2 cycles (CI)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("report"),
@@ -26,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycles", type=int, default=None, help="turning cycles per radius")
     parser.add_argument("--physics-speed", type=float, default=None,
                         help="real-time physics speed factor for the turns (default 4)")  # fmt: skip
+    parser.add_argument("--turn-clock", choices=TURN_CLOCKS, default=None,
+                        help="the turns' physics clock (default realtime; --quick: lockstep, "
+                        "the same turns whatever the machine's load)")  # fmt: skip
     parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                         help="tasks to run: cap-turning [door-opening] (default: both; "
                         "--quick: cap-turning)")  # fmt: skip
@@ -54,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
             physics_speed=args.physics_speed, router_port=args.router_port,
             store_port=args.store_port, tasks=tuple(args.tasks) if args.tasks else None,
             door_trials=args.door_trials, cap_trials=args.cap_trials,
-            turn_pairs=args.turn_pairs, secure=args.secure,
+            turn_pairs=args.turn_pairs, secure=args.secure, turn_clock=args.turn_clock,
         )  # fmt: skip
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -11,6 +11,7 @@ from shared.tasks.cap_turning import TASK as CAP_TASK
 from shared.tasks.door_opening import TASK as DOOR_TASK
 
 FIG5_RADII = (2.0, 2.75)  # the paper's Fig. 5
+TURN_CLOCKS = ("realtime", "lockstep")
 
 
 @dataclass
@@ -25,6 +26,10 @@ class DemoConfig:
     cycles: int = 3
     playback_cycles: int = 2
     physics_speed: float = 4.0
+    #: the turns' physics clock: "realtime" (at physics_speed, the controller racing the
+    #: simulation as on a robot) or "lockstep" (each state one step request: the same turns
+    #: whatever the load; --quick's default, so CI checks every turn exactly)
+    turn_clock: str = "realtime"
     methods: tuple[str, ...] = METHODS
     #: an authenticated, access-controlled bus (shared.bus_access; like `manifolds up --secure`)
     secure: bool = False
@@ -58,6 +63,7 @@ class DemoConfig:
                 tasks=(CAP_TASK,),
                 door_trials=10,
                 cap_trials=2,
+                turn_clock="lockstep",
             )
             base.update({k: v for k, v in kw.items() if v is not None})
             return cls(quick=True, **base)
@@ -68,6 +74,10 @@ class DemoConfig:
             raise ValueError(f"cap trials must be within 0..1000, got {self.cap_trials}")
         if not 1 <= self.door_trials <= 10_000:
             raise ValueError(f"door trials must be within 1..10000, got {self.door_trials}")
+        if self.turn_clock not in TURN_CLOCKS:
+            raise ValueError(
+                f"turn clock must be one of {', '.join(TURN_CLOCKS)}, got {self.turn_clock!r}"
+            )
         if not 1 <= self.turn_pairs <= 8:
             raise ValueError(f"turn pairs must be within 1..8, got {self.turn_pairs}")
         self.tasks = tuple(dict.fromkeys(self.tasks))

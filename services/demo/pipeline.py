@@ -277,6 +277,7 @@ class Pipeline:
             "router": system.endpoint,
             "store": system.store_url,
             "physics_speed": cfg.physics_speed,
+            "turn_clock": cfg.turn_clock,
             "secure": system.security is not None,
             "router_config": str(system.security.router_config) if system.security else None,
         }
@@ -564,11 +565,10 @@ class Pipeline:
         cache = JsonCache(self.data / "cache" / "turns.json")
         jobs = [(m, r) for m in cfg.methods for r in cfg.turn_radii]
         keys_ = {}
+        clock = f"x{cfg.physics_speed:g}" if cfg.turn_clock == "realtime" else "lockstep"
         for m, r in jobs:
             man = self.results["manifolds"][m]
-            keys_[(m, r)] = (
-                f"{man['name']}@v{man['version']}|r{r:g}|c{cfg.cycles}|x{cfg.physics_speed:g}"
-            )
+            keys_[(m, r)] = f"{man['name']}@v{man['version']}|r{r:g}|c{cfg.cycles}|{clock}"
 
         def valid(hit: dict | None) -> bool:
             if hit is None or hit.get("error"):
@@ -581,12 +581,12 @@ class Pipeline:
         hands: list[str] = []
         if todo:
             pairs = max(1, min(cfg.turn_pairs, len(todo)))
-            hands, children = self.system.turn_children(pairs)
-            s.update(0, len(todo), f"starting {pairs} physics ({cfg.physics_speed:g}x) "
-                     "+ controller pairs")  # fmt: skip
+            hands, children = self.system.turn_children(pairs, cfg.turn_clock)
+            what = (f"real time x{cfg.physics_speed:g}" if cfg.turn_clock == "realtime"
+                    else "lockstep")  # fmt: skip
+            s.update(0, len(todo), f"starting {pairs} physics ({what}) + controller pairs")
             self.system.start(children, cfg.timeout_s, self.stop)
-            s.log(f"physics (real time x{cfg.physics_speed:g}) and controller up for hands "
-                  f"{', '.join(hands)}")  # fmt: skip
+            s.log(f"physics ({what}) and controller up for hands {', '.join(hands)}")
 
         def turn_on(hand: str, job: tuple[str, float]) -> dict:
             m, r = job

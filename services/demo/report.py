@@ -30,6 +30,14 @@ def _f(x: Any, fmt: str = "{:.2f}", none: str = "—") -> str:
     return fmt.format(v) if math.isfinite(v) else none
 
 
+def _turn_clock(system: dict) -> str:
+    """How the turns' physics ran: "at 4x real time" or "in lockstep" (results of runs
+    before the clock was a choice were real time)."""
+    if system.get("turn_clock", "realtime") == "lockstep":
+        return "in lockstep"
+    return f"at {system['physics_speed']:g}x real time"
+
+
 def _win(w: Any) -> str:
     return "—" if not w else f"{w[0]:.0f}–{w[1]:.0f} %"
 
@@ -339,8 +347,8 @@ def blocks(results: dict) -> list[Block]:
         f"{ds['n_postures']} postures, radii {', '.join(f'{r:g}' for r in ds['radii_cm'])} cm, "
         f"seed {ds['seed']}, {ds['demonstrator_version']} "
         f"({'reused' if ds['reused'] else 'recorded in this run'}; sha256 {ds['sha256'][:12]}). "
-        f"Turns: {results['turns']['cycles']} cycles per radius, physics at "
-        f"{results['system']['physics_speed']:g}x real time. Open-loop playback: "
+        f"Turns: {results['turns']['cycles']} cycles per radius, physics "
+        f"{_turn_clock(results['system'])}. Open-loop playback: "
         f"{results['playback']['cycles']} cycles.",
     ))  # fmt: skip
     out.append(("h2", "Headline: grasp, estimate the radius, turn"))
@@ -431,7 +439,7 @@ def blocks(results: dict) -> list[Block]:
     out.append(("ul", [
         f"router {sysinfo['router']}, store {sysinfo['store']} (SQLite under data/store), "
         "physics-rec (lockstep, hand rec) for recording and open-loop playback, physics "
-        "(real time, hand rh) and controller for the turns, datasource, trainer",
+        f"({_turn_clock(sysinfo)}, hand rh) and controller for the turns, datasource, trainer",
         "manifolds: " + ", ".join(
             f"{v['name']} v{v['version']} ({'reused' if v['reused'] else 'trained now'})"
             for v in results["manifolds"].values()

@@ -161,9 +161,12 @@ class DemoSystem:
             self._child("trainer", "services.trainer", "trainer"),
         ]  # fmt: skip
 
-    def turn_children(self, pairs: int = 1) -> tuple[list[str], list[Child]]:
-        """(hand ids, children): ``pairs`` real-time physics + controller pairs, hands
-        ``rh``, ``rh1``, ... (the keys carry the hand, so the pairs do not meet)."""
+    def turn_children(
+        self, pairs: int = 1, clock: str = "realtime"
+    ) -> tuple[list[str], list[Child]]:
+        """(hand ids, children): ``pairs`` physics + controller pairs, hands ``rh``,
+        ``rh1``, ... (the keys carry the hand, so the pairs do not meet); physics on the
+        ``clock`` ("realtime" at the system's speed, or "lockstep": the controller steps it)."""
         hands = turn_hands(pairs)
         children = []
         for i, hand in enumerate(hands):
@@ -171,8 +174,8 @@ class DemoSystem:
             children += [
                 self._child(
                     f"physics{suffix}", "services.physics", "physics", hand,
-                    MM_PHYSICS_HAND=hand, MM_PHYSICS_CLOCK="realtime",
-                    MM_PHYSICS_SPEED=f"{self.physics_speed:g}", MM_BUS_INSTANCE=hand,
+                    MM_PHYSICS_HAND=hand, MM_PHYSICS_CLOCK=clock, MM_BUS_INSTANCE=hand,
+                    **({"MM_PHYSICS_SPEED": f"{self.physics_speed:g}"} if clock == "realtime" else {}),
                 ),
                 self._child(f"controller{suffix}", "services.controller", "controller", hand,
                             MM_CONTROLLER_HAND=hand, MM_BUS_INSTANCE=hand),

@@ -69,6 +69,7 @@ def test_the_bus_was_secured(demo_run, results):
     out, _ = demo_run
     system = results["system"]
     assert system["secure"] is True
+    assert system["turn_clock"] == "lockstep"  # --quick's turns: the same whatever the load
     # the router's start line is read back from the config Zenoh parsed, not from our flag
     router_log = (out / "data" / "logs" / "router.log").read_text()
     assert "open bus" not in router_log
@@ -140,14 +141,10 @@ def test_numbers_are_finite_and_sane(results):
         assert [t["true_radius_cm"] for t in turns] == list(cfg["turn_radii"])
         if method == "structured":
             # the structured manifold grasps at every radius and turns forward every cycle
-            # at all of them but at most one: these turns run open loop on real-time
-            # physics, and on a starved CPU one can miss (a CI run, 2026-12-23: 3.0 cm
-            # turned -2.3 / +0.1 deg while the others turned 7-17 a cycle; README notes
-            # the same noise for the full demo, 17-18 of 18)
-            assert all(not t.get("error") for t in turns), turns
-            forward = [t["success"] and min(t["degrees_per_cycle"]) > TURNED_DEG for t in turns]
-            short = [t for t, ok in zip(turns, forward, strict=True) if not ok]
-            assert len(short) <= 1, short
+            # (--quick turns in lockstep, so a starved CPU cannot starve the controller)
+            for t in turns:
+                assert not t.get("error") and t["success"], t
+                assert min(t["degrees_per_cycle"]) > TURNED_DEG, t
         for t in turns:
             if t.get("error"):  # a paper-method failure is reported with its reason
                 assert isinstance(t["error"], str) and t["error"], t

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from services.demo.config import DemoConfig
 from services.demo.system import ChildError, DemoSystem
 
 
@@ -89,3 +90,22 @@ def test_turn_pairs_have_hands_and_processes_of_their_own(tmp_path) -> None:
         assert {c.env["MM_PHYSICS_CLOCK"] for c in children[::2]} == {"realtime"}
     finally:
         system.stop()
+
+
+def test_lockstep_turns_run_physics_on_the_lockstep_clock(tmp_path) -> None:
+    system = DemoSystem(tmp_path, physics_speed=4.0)
+    try:
+        hands, children = system.turn_children(1, "lockstep")
+        physics = children[0]
+        assert hands == ["rh"] and physics.env["MM_PHYSICS_CLOCK"] == "lockstep"
+        assert "MM_PHYSICS_SPEED" not in physics.env  # the controller's steps set the pace
+    finally:
+        system.stop()
+
+
+def test_the_turn_clock_is_checked_and_quick_turns_in_lockstep() -> None:
+    assert DemoConfig.make(quick=True).turn_clock == "lockstep"
+    assert DemoConfig.make().turn_clock == "realtime"
+    assert DemoConfig.make(quick=True, turn_clock="realtime").turn_clock == "realtime"
+    with pytest.raises(ValueError, match="turn clock must be one of realtime, lockstep"):
+        DemoConfig.make(turn_clock="wallclock")
