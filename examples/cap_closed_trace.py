@@ -26,7 +26,7 @@ import numpy as np
 from services.controller import closed_loop, evaluate_cap
 from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
-from services.controller.runner import TurnRunner
+from services.controller.runner import TurnRunner, grasp_hold_fall
 from services.controller.settings import ControllerSettings
 from shared import scene as sc
 from shared.hand_model import FINGERTIPS
@@ -45,18 +45,6 @@ class _Recording(LocalHandLink):
         if state is not None:
             self.states.append(state)
         return state
-
-
-def _hold(rows: list[dict]) -> tuple[float, float]:
-    """(deg the cap fell below where it was when the hold began, the hold's length [s]):
-    the hold is the grasp's last rows, its commanded radius standing still."""
-    grasp = [r for r in rows if r["stage"] == "grasp"]
-    radius = [float(r["radius_cm"]) for r in grasp]
-    start = len(grasp) - 1
-    while start > 0 and radius[start - 1] == radius[-1]:
-        start -= 1
-    caps = np.degrees([float(r["cap_angle"]) for r in grasp[start:]])
-    return float(caps[0] - caps.min()), float(grasp[-1]["t"]) - float(grasp[start]["t"])
 
 
 def _lift_off_falls(rows: list[dict], window: int = 60) -> list[float]:
@@ -114,7 +102,7 @@ def main() -> None:
         print(f"{t:6.3f}  {row['stage']:5}  {float(row['phase']):6.3f}  "
               f"{float(row['radius_cm']):5.2f}  {math.degrees(float(row['cap_angle'])):8.2f}  "
               f"{math.degrees(float(row['cap_velocity'])):6.0f}  {f}")  # fmt: skip
-    fall, held = _hold(rows)
+    fall, held = grasp_hold_fall(rows)
     print(f"grasp's hold: the cap fell {fall:.2f} deg in {held:.3f} s")
     print(
         "lift-offs, the cap's fall [deg]: " + ", ".join(f"{x:.2f}" for x in _lift_off_falls(rows))

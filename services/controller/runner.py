@@ -116,7 +116,7 @@ class _Telemetry:
         touching = state.touching()
         self.rows.append(
             [stage, state.t, phase, radius, state.cap_angle, state.cap_velocity]
-            + [int(touching.get(t, False)) for t in ("ff", "mf", "rf", "lf", "th")]
+            + [int(touching.get(t, False)) for t in FINGERTIPS]
             + list(state.q)
             + list(cmd)
         )
@@ -127,11 +127,24 @@ class _Telemetry:
             w = csv.writer(f)
             w.writerow(
                 ["stage", "t", "phase", "radius_cm", "cap_angle", "cap_velocity"]
-                + [f"touch_{t}" for t in ("ff", "mf", "rf", "lf", "th")]
+                + [f"touch_{t}" for t in FINGERTIPS]
                 + [f"q_{n}" for n in JOINT_NAMES]
                 + [f"cmd_{n}" for n in JOINT_NAMES]
             )
             w.writerows(self.rows)
+
+
+def grasp_hold_fall(rows: list[dict]) -> tuple[float, float]:
+    """(deg the cap fell below where it stood when the grasp's hold began, the hold's
+    length [s]) from a turn's telemetry rows (``csv.DictReader`` of ``telemetry_path``): the
+    hold is the grasp's last rows, its commanded radius standing still."""
+    grasp = [r for r in rows if r["stage"] == "grasp"]
+    radius = [float(r["radius_cm"]) for r in grasp]
+    start = len(grasp) - 1
+    while start > 0 and radius[start - 1] == radius[-1]:
+        start -= 1
+    caps = np.degrees([float(r["cap_angle"]) for r in grasp[start:]])
+    return float(caps[0] - caps.min()), float(grasp[-1]["t"]) - float(grasp[start]["t"])
 
 
 class TurnRunner:
@@ -354,7 +367,8 @@ class TurnRunner:
             # from the phase commanded at the grasp, where the hand is (the projected
             # phase can lie ahead of it: starting there jumps the posture)
             loop = ClosedLoopTurn(
-                plan, manifold, phase0=phase_g, phase_commanded=grasp_phase_cmd, radius_cm=turn_radius,
+                plan, manifold, phase0=phase_g, phase_commanded=grasp_phase_cmd,
+                radius_cm=turn_radius,
                 cycle_s=self.settings.cycle_s / speed, cycles=cycles,
                 cap_best=max(caps) if caps else None, config=self.closed,
             )  # fmt: skip

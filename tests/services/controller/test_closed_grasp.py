@@ -17,7 +17,7 @@ from services.controller import cap
 from services.controller.closed_loop import ClosedLoopConfig
 from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
-from services.controller.runner import TurnRunner
+from services.controller.runner import TurnRunner, grasp_hold_fall
 from services.controller.settings import ControllerSettings
 from shared import scene as sc
 from shared.hand_model import finger_joints
@@ -47,13 +47,7 @@ def _hold_fall(manifold, seed: int, config: ClosedLoopConfig, tmp_path) -> tuple
         cycles=1, closed_loop=True, telemetry_path=path,
     )  # fmt: skip
     with path.open() as f:
-        rows = [r for r in csv.DictReader(f) if r["stage"] == "grasp"]
-    radius = np.array([float(r["radius_cm"]) for r in rows])
-    caps = np.degrees([float(r["cap_angle"]) for r in rows])
-    start = len(rows) - 1
-    while start > 0 and radius[start - 1] == radius[-1]:  # the hold's radius stands still
-        start -= 1
-    return float(caps[start] - caps[start:].min()), float(rows[-1]["t"]) - float(rows[start]["t"])
+        return grasp_hold_fall(list(csv.DictReader(f)))
 
 
 def test_the_hold_ends_once_the_squeeze_winds_the_cap_back(structured_manifold, tmp_path):

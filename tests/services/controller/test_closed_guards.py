@@ -1,8 +1,9 @@
 """The closed loop's second-round mechanisms (docs/controller.md, "Closed loop"): the
 backward guard (off: no better on the tuning seeds), localising the cap at the grasp (on
 since the third round, with the circle fit of test_closed_force.py; here each tip's rim
-offset, ``localise_circle`` off) and freezing the touching tips in the grasp (on). Each is checked to do what it
-says, on the suite's real manifold and the hand's real kinematics / physics."""
+offset, ``localise_circle`` off) and freezing the touching tips in the grasp (on). Each is
+checked to do what it says, on the suite's real manifold and the hand's real kinematics /
+physics."""
 
 from __future__ import annotations
 
@@ -93,8 +94,8 @@ def test_freezing_the_touching_tips_bounds_the_grasp_s_creep(
     """A scene whose thumb meets the off-centre cap first (seed 34: bottle 1 mm off, r 2.54):
     closing on, it winds the cap back; frozen once the cap is 1 deg back (the default) it
     goes back less."""
-    settings = cap.TrialSettings(perturb="default", cycles=1,
-                                 demonstrated=cap.demonstrated_degrees(default_dataset))  # fmt: skip
+    demonstrated = cap.demonstrated_degrees(default_dataset)
+    settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
     outcome = {}
     for name, config in (("free", ClosedLoopConfig(grasp_freeze_deg=math.inf)),
                          ("frozen", ClosedLoopConfig())):  # fmt: skip
