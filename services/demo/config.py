@@ -4,14 +4,16 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import get_args
 
+from shared.messages.physics import Clock
 from shared.messages.trainer import METHODS
 from shared.tasks.cap_turning import DEFAULT_RADII_CM, TURN_RADII_CM
 from shared.tasks.cap_turning import TASK as CAP_TASK
 from shared.tasks.door_opening import TASK as DOOR_TASK
 
 FIG5_RADII = (2.0, 2.75)  # the paper's Fig. 5
-TURN_CLOCKS = ("realtime", "lockstep")
+TURN_CLOCKS: tuple[str, ...] = get_args(Clock)  # the physics service's clocks
 
 
 @dataclass

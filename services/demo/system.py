@@ -168,6 +168,8 @@ class DemoSystem:
         ``rh1``, ... (the keys carry the hand, so the pairs do not meet); physics on the
         ``clock`` ("realtime" at the system's speed, or "lockstep": the controller steps it)."""
         hands = turn_hands(pairs)
+        # lockstep: the controller's step requests set the pace, no speed
+        pace = {"MM_PHYSICS_SPEED": f"{self.physics_speed:g}"} if clock == "realtime" else {}
         children = []
         for i, hand in enumerate(hands):
             suffix = "" if i == 0 else str(i)
@@ -175,7 +177,7 @@ class DemoSystem:
                 self._child(
                     f"physics{suffix}", "services.physics", "physics", hand,
                     MM_PHYSICS_HAND=hand, MM_PHYSICS_CLOCK=clock, MM_BUS_INSTANCE=hand,
-                    **({"MM_PHYSICS_SPEED": f"{self.physics_speed:g}"} if clock == "realtime" else {}),
+                    **pace,
                 ),
                 self._child(f"controller{suffix}", "services.controller", "controller", hand,
                             MM_CONTROLLER_HAND=hand, MM_BUS_INSTANCE=hand),

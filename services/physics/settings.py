@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from shared import keys, tasks
+from shared.messages.physics import Clock
 from shared.settings import MMSettings
 
 
@@ -19,7 +18,7 @@ class PhysicsSettings(MMSettings):
     hand: str = Field(
         default=keys.DEFAULT_HAND, pattern=keys.CHUNK_PATTERN, description="hand id in keys"
     )
-    clock: Literal["realtime", "lockstep"] = Field(
+    clock: Clock = Field(
         default="realtime",
         description="realtime: paced to the wall clock times `speed`; "
         "lockstep: time advances only on `step` requests",

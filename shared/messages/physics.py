@@ -256,8 +256,12 @@ class LeaseInfo(Message):
 
 
 # --- info ---------------------------------------------------------------------------------
+#: how a physics service's time moves: paced to the wall clock, or only on ``step`` requests
+Clock = Literal["realtime", "lockstep"]
+
+
 class ClockStats(Message):
-    clock: Literal["realtime", "lockstep"]
+    clock: Clock
     speed: FiniteFloat = Field(description="requested speed factor (sim s per wall s)")
     achieved_speed: FiniteFloat | None = Field(description="measured over the last report window")
     state_rate_hz: FiniteFloat = Field(description="state publish rate [1/s of sim time]")
