@@ -26,7 +26,8 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
-from typing import Protocol, TypeVar
+from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar
 
 from shared.errors import ManifoldsError
 
@@ -181,4 +182,58 @@ def run_trials(
     return [results[i] for i in range(len(items))]
 
 
-__all__ = ["MAX_ATTEMPTS", "NoWorkers", "StaticWorkers", "WorkerLost", "WorkerSource", "run_trials"]
+@dataclass(frozen=True)
+class MethodItem:
+    """One trial of an evaluation: its outcome depends on these (and the run's settings)."""
+
+    method: str
+    seed: int
+
+
+@dataclass
+class MethodsRun:
+    results: dict[str, list[Any]]  # method -> its trials, in the seeds' order
+    workers: dict[str, int] = field(default_factory=dict)  # trials run per worker
+
+
+def run_methods(
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    source: WorkerSource,
+    open_worker: Callable[[str], AbstractContextManager[Worker]],
+    run_one: Callable[[Worker, MethodItem], Result],
+    progress: Callable[[str, int, int], None] | None = None,
+    **pool: Any,
+) -> MethodsRun:
+    """Every method's trial at every seed through :func:`run_trials`, grouped by method;
+    ``progress(method, done, of)`` as each ends; ``pool``: :func:`run_trials`' options."""
+    items = [MethodItem(m, seed) for m in methods for seed in seeds]
+    done = dict.fromkeys(methods, 0)
+    workers: dict[str, int] = {}
+
+    def on_trial(_index: int, item: MethodItem, _result: Any, name: str) -> None:
+        done[item.method] += 1
+        workers[name] = workers.get(name, 0) + 1
+        if progress is not None:
+            progress(item.method, done[item.method], len(seeds))
+
+    t0 = time.perf_counter()
+    trials = run_trials(items, source, open_worker, run_one, progress=on_trial, **pool)
+    results: dict[str, list[Any]] = {m: [] for m in methods}
+    for item, trial in zip(items, trials, strict=True):
+        results[item.method].append(trial)
+    log.info("%d trials in %.1f s on %s", len(items), time.perf_counter() - t0, workers)
+    return MethodsRun(results, dict(sorted(workers.items())))
+
+
+__all__ = [
+    "MAX_ATTEMPTS",
+    "MethodItem",
+    "MethodsRun",
+    "NoWorkers",
+    "StaticWorkers",
+    "WorkerLost",
+    "WorkerSource",
+    "run_methods",
+    "run_trials",
+]

@@ -24,6 +24,7 @@ running maximum) exceeds ``MAX_BACKWARD_DEG``.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -35,6 +36,7 @@ from services.controller.grasp_phases import find_grasp_phases
 from services.controller.local import LocalHandLink
 from services.controller.runner import ControllerError, TurnRunner, net_and_backward
 from services.controller.settings import ControllerSettings
+from shared import keys
 from shared import scene as sc
 from shared.bus import BusError
 from shared.controller_client import turn as controller_turn
@@ -209,6 +211,30 @@ class Bus:
         self.hand = hand
         self.manifold = manifold
         self.physics = PhysicsClient(session, hand)
+        # says whether a controller serves this hand (its turn queryable), without asking it
+        self._controller = session.declare_querier(keys.controller_turn(hand))
+
+    def controller_there(self, timeout_s: float) -> bool:
+        """Whether a controller serves the hand, waiting up to ``timeout_s`` for one."""
+        there = threading.Event()
+        listener = self._controller.declare_matching_listener(
+            lambda status: there.set() if status.matching else None
+        )
+        try:
+            return self._controller.matching_status.matching or there.wait(timeout_s)
+        finally:
+            listener.undeclare()
+
+    def alive(self) -> bool:
+        """Both of the pair still there (a failed trial: the worker's fault or its own?)."""
+        try:
+            self.physics.info(timeout_s=2.0)
+        except BusError:
+            return False
+        return self._controller.matching_status.matching
+
+    def close(self) -> None:
+        self._controller.undeclare()
 
     def turn(self, scene: dict[str, Any], method: str, cycles: int) -> dict[str, Any]:
         self.physics.reset(ResetRequest(**scene))

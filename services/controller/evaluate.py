@@ -22,11 +22,10 @@ import json
 import logging
 import re
 import sys
-import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +46,15 @@ from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
 from shared.tasks import cap_turning as cap_task
 from shared.tasks import door_opening as door
-from shared.trial_pool import NoWorkers, StaticWorkers, WorkerLost, WorkerSource, run_trials
+from shared.trial_pool import (
+    MethodItem,
+    MethodsRun,
+    NoWorkers,
+    StaticWorkers,
+    WorkerLost,
+    WorkerSource,
+    run_methods,
+)
 
 log = logging.getLogger("mm.evaluate")
 
@@ -84,7 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="HAND",
         help="physics hand ids to run the trials on (default: every lockstep physics service "
         "of the task on the bus, found by its liveliness token; docs/deploy.md; cap-turning: "
-        f"the first, default {evaluate_cap.DEFAULT_HAND})",
+        "each with the controller serving the same hand)",
     )
     parser.add_argument(
         "--min-workers",
@@ -112,8 +119,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default); inprocess: the physics logic in this process (the same "
                         "trials; the manifolds still come from the store)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, metavar="N",
-                        help="door-opening, --runner inprocess: trials on N threads, each "
-                        "with its own simulation (the same outcomes; 1)")  # fmt: skip
+                        help="--runner inprocess: trials on N workers, each with its own "
+                        "simulation (door-opening: threads; cap-turning: processes, its "
+                        "controller being Python; the same outcomes; 1)")  # fmt: skip
     cap_opts = parser.add_argument_group("cap-turning")
     cap_opts.add_argument("--perturb", default="default", choices=list(cap_task.PERTURBATION_LEVELS),
                           help="perturbation level of the trials' scenes (default)")  # fmt: skip
@@ -152,14 +160,6 @@ def summarise(trials: list[door_methods.Trial]) -> dict[str, Any]:
     }
 
 
-@dataclass(frozen=True)
-class DoorItem:
-    """One door trial: its outcome depends on these (and the run's policies) only."""
-
-    method: str
-    seed: int
-
-
 @dataclass
 class DoorWorker:
     """One physics hand and this worker's own copy of the (stateful) policies."""
@@ -187,7 +187,7 @@ def door_worker(
         physics.release()
 
 
-def run_door_trial(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
+def run_door_trial(worker: DoorWorker, item: MethodItem) -> door_methods.Trial:
     """One door trial on ``worker``; :class:`WorkerLost` if its physics went away."""
     try:
         return door_methods.run_trial(worker.physics, worker.policies[item.method], item.seed)
@@ -199,13 +199,6 @@ def run_door_trial(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
         raise
 
 
-@dataclass
-class EvaluationRun:
-    results: dict[str, list[door_methods.Trial]]
-    #: trials run per worker (hand id)
-    workers: dict[str, int] = field(default_factory=dict)
-
-
 def evaluate(
     session: Any,
     source: WorkerSource,
@@ -214,10 +207,11 @@ def evaluate(
     progress: Any = None,
     wait_s: float = 10.0,
     min_workers: int = 1,
-) -> EvaluationRun:
+) -> MethodsRun:
     """Every method's trials at ``seeds``, handed to whichever worker of ``source`` is free."""
-    return _pool(list(policies), seeds, source, lambda hand: door_worker(session, hand, policies),
-                 run_door_trial, progress, wait_s=wait_s, min_workers=min_workers)  # fmt: skip
+    return run_methods(list(policies), seeds, source,
+                       lambda hand: door_worker(session, hand, policies), run_door_trial,
+                       progress, wait_s=wait_s, min_workers=min_workers)  # fmt: skip
 
 
 def evaluate_inprocess(
@@ -226,7 +220,7 @@ def evaluate_inprocess(
     seeds: list[int],
     progress: Any = None,
     workers: int = 1,
-) -> EvaluationRun:
+) -> MethodsRun:
     """The same trials as :func:`evaluate`, on ``workers`` in-process workers (threads of
     the same trial pool): each with the task's simulation of its own
     (:class:`shared.local_physics.LocalTaskPhysics`, what a lockstep physics worker does
@@ -241,40 +235,14 @@ def evaluate_inprocess(
         def local_worker(name: str) -> Iterator[DoorWorker]:
             yield DoorWorker(name, LocalTaskPhysics(task), {})
 
-        def run_one(worker: DoorWorker, item: DoorItem) -> door_methods.Trial:
+        def run_one(worker: DoorWorker, item: MethodItem) -> door_methods.Trial:
             if item.method not in worker.policies:  # its own copy (policies keep state)
                 worker.policies[item.method] = copy.deepcopy(built[item.method].result())
             return door_methods.run_trial(worker.physics, worker.policies[item.method], item.seed)
 
         names = [f"inprocess{i}" for i in range(max(1, workers))]
-        return _pool(list(builders), seeds, StaticWorkers(names), local_worker, run_one, progress)
-
-
-def _pool(
-    methods: list[str], seeds: list[int], source: WorkerSource, open_worker, run_one,
-    progress: Any = None, **pool: Any,
-) -> EvaluationRun:  # fmt: skip
-    """Every method's trials at ``seeds`` through :func:`shared.trial_pool.run_trials`,
-    grouped by method; ``progress(method, done, of)``."""
-    items = [DoorItem(name, seed) for name in methods for seed in seeds]
-    done = dict.fromkeys(methods, 0)
-    workers: dict[str, int] = {}
-
-    def on_trial(_index: int, item: DoorItem, _trial: door_methods.Trial, hand: str) -> None:
-        done[item.method] += 1
-        workers[hand] = workers.get(hand, 0) + 1
-        if progress is not None:
-            progress(item.method, done[item.method], len(seeds))
-
-    t0 = time.perf_counter()
-    trials = run_trials(items, source, open_worker, run_one, progress=on_trial, **pool)
-    results: dict[str, list[door_methods.Trial]] = {name: [] for name in methods}
-    for item, trial in zip(items, trials, strict=True):
-        results[item.method].append(trial)
-    for name, rows in results.items():
-        log.info("%s: %d/%d", name, sum(t.success for t in rows), len(rows))
-    log.info("%d trials in %.1f s on %s", len(items), time.perf_counter() - t0, workers)
-    return EvaluationRun(results, dict(sorted(workers.items())))
+        return run_methods(list(builders), seeds, StaticWorkers(names), local_worker, run_one,
+                           progress)  # fmt: skip
 
 
 class _Refused(Exception):
@@ -356,9 +324,9 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.workers <= 64:
         print("error: --workers must be within 1..64", file=sys.stderr)
         return 2
-    if args.workers != 1 and (args.task != door.TASK or args.runner != "inprocess"):
-        print("error: --workers is for --task door-opening --runner inprocess (on the bus, "
-              "every physics worker found takes trials)", file=sys.stderr)  # fmt: skip
+    if args.workers != 1 and args.runner != "inprocess":
+        print("error: --workers is for --runner inprocess (on the bus, every physics worker "
+              "found takes trials)", file=sys.stderr)  # fmt: skip
         return 2
     if not 0 < args.wait <= 3600:
         print("error: --wait must be within 0..3600 s (above 0)", file=sys.stderr)

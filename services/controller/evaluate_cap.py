@@ -15,8 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +30,21 @@ from services.controller import cap
 from shared.bus import BusError, open_session
 from shared.dataset import Dataset, DatasetError
 from shared.errors import ManifoldsError
+from shared.physics_client import PhysicsClient
+from shared.physics_workers import PhysicsWorkers
 from shared.promp import ContextualProMP
 from shared.settings import BusSettings, load
 from shared.stats import wilson_interval
 from shared.store_client import StoreClient, StoreError
 from shared.tasks import cap_turning as task
+from shared.trial_pool import (
+    MethodItem,
+    MethodsRun,
+    NoWorkers,
+    StaticWorkers,
+    WorkerLost,
+    run_methods,
+)
 
 log = logging.getLogger("mm.evaluate")
 
@@ -88,17 +102,156 @@ def summarise(trials: list[cap.CapTrial]) -> dict[str, Any]:
 
 
 def evaluate(backend, methods, seeds, settings, promp=None, progress=None):
-    results: dict[str, list[cap.CapTrial]] = {}
-    for method in methods:
-        t0 = time.perf_counter()
-        results[method] = []
-        for i, seed in enumerate(seeds):
-            results[method].append(cap.run_trial(backend, seed, method, settings, promp))
-            if progress is not None:
-                progress(method, i + 1, len(seeds))
-        ok = sum(t.success for t in results[method])
-        log.info("%s: %d/%d in %.1f s", method, ok, len(seeds), time.perf_counter() - t0)
-    return results
+    """Every method's trials at ``seeds`` on one ``backend``, here (no pool)."""
+    return _run_pool(methods, seeds, StaticWorkers(["local"]), _yielding(backend),
+                     _trial_runner(settings, promp), progress).results  # fmt: skip
+
+
+@contextmanager
+def _held(value):
+    yield value
+
+
+def _yielding(backend):
+    return lambda _name: _held(backend)
+
+
+def _trial_runner(settings: cap.TrialSettings, promp):
+    def run_one(backend, item: MethodItem) -> cap.CapTrial:
+        trial = cap.run_trial(backend, item.seed, item.method, settings, promp)
+        if trial.error is not None and not getattr(backend, "alive", lambda: True)():
+            raise WorkerLost(f"hand {backend.hand}: {trial.error}")  # its trial goes back
+        return trial
+
+    return run_one
+
+
+def _run_pool(methods, seeds, source, open_worker, run_one, progress=None, **pool) -> MethodsRun:
+    run = run_methods(methods, seeds, source, open_worker, run_one, progress, **pool)
+    for method, trials in run.results.items():
+        log.info("%s: %d/%d", method, sum(t.success for t in trials), len(trials))
+    return run
+
+
+# --- in-process workers: processes, since a trial is mostly Python (the GIL) -------------------
+_CHILD: dict[str, Any] = {}
+
+
+def _child_init(manifolds: dict[str, Any], settings: cap.TrialSettings, promp) -> None:
+    _CHILD.update(backend=cap.InProcess(manifolds), settings=settings, promp=promp)
+
+
+def _child_trial(method: str, seed: int) -> cap.CapTrial:
+    return cap.run_trial(_CHILD["backend"], seed, method, _CHILD["settings"], _CHILD["promp"])
+
+
+class _ChildWorker:
+    """One worker process running trials on the physics logic (``cap.InProcess``)."""
+
+    def __init__(self, manifolds: dict[str, Any], settings: cap.TrialSettings, promp) -> None:
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=_child_init,
+            initargs=(manifolds, settings, promp),
+        )  # fmt: skip
+
+    def trial(self, item: MethodItem) -> cap.CapTrial:
+        return self._pool.submit(_child_trial, item.method, item.seed).result()
+
+    def close(self) -> None:
+        self._pool.shutdown(cancel_futures=True)
+
+
+def evaluate_inprocess(
+    manifolds: dict[str, Any],
+    methods: list[str],
+    seeds: list[int],
+    settings: cap.TrialSettings,
+    promp=None,
+    progress=None,
+    workers: int = 1,
+) -> MethodsRun:
+    """The trials on the physics logic: here (``workers`` 1) or on that many processes of
+    their own, each taking the next trial when its last is done (the same outcomes)."""
+    if workers <= 1:
+        return _run_pool(methods, seeds, StaticWorkers(["inprocess0"]),
+                         _yielding(cap.InProcess(manifolds)), _trial_runner(settings, promp),
+                         progress)  # fmt: skip
+
+    @contextmanager
+    def child(_name: str) -> Iterator[_ChildWorker]:
+        worker = _ChildWorker(manifolds, settings, promp)
+        try:
+            yield worker
+        finally:
+            worker.close()
+
+    names = [f"inprocess{i}" for i in range(workers)]
+    return _run_pool(methods, seeds, StaticWorkers(names), child,
+                     lambda worker, item: worker.trial(item), progress)  # fmt: skip
+
+
+# --- bus workers: physics + controller pairs, one per hand -------------------------------------
+class _Refused(Exception):
+    """The run cannot start (a named hand of another task or clock, no pairs): exit code 2."""
+
+
+@contextmanager
+def _bus_worker(
+    session: Any, hand: str, manifold: str, wait_s: float, unpaired: dict[str, str]
+) -> Iterator[cap.Bus]:
+    """The pair of ``hand``: its (lockstep) physics, found by the pool, and the controller
+    serving that hand; a physics without its controller is not used (:class:`WorkerLost`;
+    why goes into ``unpaired``)."""
+    backend = cap.Bus(session, hand, manifold)
+    try:
+        if not backend.controller_there(wait_s):
+            unpaired[hand] = f"no controller serves hand {hand} within {wait_s:g} s"
+            raise WorkerLost(unpaired[hand])
+        yield backend
+    finally:
+        backend.close()
+
+
+def evaluate_bus(
+    session: Any,
+    name: str,
+    methods: list[str],
+    seeds: list[int],
+    settings: cap.TrialSettings,
+    promp=None,
+    progress=None,
+    hands: list[str] | None = None,
+    wait_s: float = 30.0,
+    min_workers: int = 1,
+) -> MethodsRun:
+    """The trials on every physics + controller pair of the task the bus has (or the
+    ``hands`` named), each pair taking the next trial when it is free."""
+    for hand in hands or []:  # named ones: a wrong one is an error, not skipped
+        info = PhysicsClient(session, hand).info()
+        if info.task.get("name") != task.TASK or info.clock.clock != "lockstep":
+            raise _Refused(
+                f"physics {hand} runs {info.task.get('name')} with the {info.clock.clock} "
+                f"clock; start one: MM_PHYSICS_HAND={hand} MM_PHYSICS_CLOCK=lockstep "
+                "python -m services.physics"
+            )
+    unpaired: dict[str, str] = {}
+    with PhysicsWorkers(session, task.TASK, hands) as source:
+        try:
+            return _run_pool(
+                methods, seeds, source,
+                lambda hand: _bus_worker(session, hand, name, wait_s, unpaired),
+                _trial_runner(settings, promp), progress,
+                wait_s=wait_s, min_workers=min_workers,
+            )  # fmt: skip
+        except NoWorkers as exc:
+            refused = "; ".join(f"{h}: {why}" for h, why in {**source.refused, **unpaired}.items())
+            raise _Refused(
+                f"{exc}"
+                + (f" (not used: {refused})" if refused else "")
+                + f"\n(start a pair: MM_PHYSICS_HAND={DEFAULT_HAND} MM_PHYSICS_CLOCK=lockstep "
+                f"python -m services.physics, and MM_CONTROLLER_HAND={DEFAULT_HAND} python "
+                "-m services.controller)"
+            ) from None
 
 
 def plot(results: dict[str, list[cap.CapTrial]], path: str | Path) -> Path:
@@ -176,22 +329,21 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {method}: {done}/{total} trials", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    if args.runner == "inprocess":
-        results = evaluate(cap.InProcess(manifolds), methods, seeds, settings, promp, progress)
-    else:
-        try:
+    try:
+        if args.runner == "inprocess":
+            run = evaluate_inprocess(manifolds, methods, seeds, settings, promp, progress,
+                                     args.workers)  # fmt: skip
+        else:
             with open_session(load(BusSettings)) as session:
-                backend = cap.Bus(session, (args.hands or [DEFAULT_HAND])[0], name)
-                info = backend.physics.info()
-                if info.task.get("name") != task.TASK or info.clock.clock != "lockstep":
-                    print(f"error: physics {backend.hand} runs {info.task.get('name')} with the "
-                          f"{info.clock.clock} clock; start one: MM_PHYSICS_HAND={backend.hand} "
-                          "MM_PHYSICS_CLOCK=lockstep python -m services.physics", file=sys.stderr)  # fmt: skip
-                    return 2
-                results = evaluate(backend, methods, seeds, settings, promp, progress)
-        except BusError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
+                run = evaluate_bus(session, name, methods, seeds, settings, promp, progress,
+                                   args.hands, args.wait, args.min_workers)  # fmt: skip
+    except _Refused as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except BusError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    results = run.results
     wall = time.perf_counter() - t0
     report = {
         "task": task.TASK,
@@ -201,6 +353,7 @@ def run(args: argparse.Namespace) -> int:
         "perturbation": task.PERTURBATION_LEVELS[args.perturb],
         "cycles": args.cycles,
         "runner": args.runner,
+        "workers": run.workers,
         "success_rule": f"net rotation from the first contact >= {cap.DEGREES_FRACTION:.0%} of "
         f"{args.cycles} demonstrated cycles at the nearest trained radius, and no backward "
         f"motion over {cap.MAX_BACKWARD_DEG:g} deg",
@@ -221,7 +374,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     print(f"\n{task.TASK}: {args.trials} trials per method, seeds {seeds[0]}..{seeds[-1]}, "
-          f"--perturb {args.perturb}, {args.cycles} cycles; {wall:.0f} s ({args.runner})")  # fmt: skip
+          f"--perturb {args.perturb}, {args.cycles} cycles; {wall:.0f} s ({args.runner}, "
+          f"{', '.join(f'{w}: {n}' for w, n in run.workers.items())} trials)")  # fmt: skip
     print(
         "| method | succeeded | rate | 95 % Wilson | net deg/cycle (median) | max backward "
         "[deg] (median / max) | radius within 0.2 cm (trained range) | regrasps (mean) |"

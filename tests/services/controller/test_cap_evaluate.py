@@ -22,6 +22,8 @@ from shared.tasks.cap_turning import PERTURBATION_LEVELS, SceneError, draw_pertu
 from tests.utils import REPO, free_port, python_module, service_env
 
 HAND = "capeval"
+HAND2 = "capeval2"  # a second physics + controller pair
+LONE = "capeval-lone"  # a physics without a controller
 
 
 # --- perturbations ---------------------------------------------------------------------------
@@ -86,14 +88,22 @@ def services(router_endpoint: str, default_dataset, structured_manifold,
     port = free_port()
     env = service_env(router_endpoint, MM_STORE_DATA_DIR=str(data), MM_STORE_PORT=str(port),
                       MM_STORE_BUS="false", MM_STORE_URL=f"http://127.0.0.1:{port}")  # fmt: skip
-    physics_env = {**env, "MM_PHYSICS_HAND": HAND, "MM_PHYSICS_CLOCK": "lockstep",
-                   "MM_BUS_INSTANCE": "cap-eval-physics"}  # fmt: skip
-    controller_env = {**env, "MM_CONTROLLER_HAND": HAND, "MM_BUS_INSTANCE": "cap-eval-ctl"}
+
+    def physics_env(hand: str) -> dict[str, str]:
+        return {**env, "MM_PHYSICS_HAND": hand, "MM_PHYSICS_CLOCK": "lockstep",
+                "MM_BUS_INSTANCE": f"{hand}-physics"}  # fmt: skip
+
+    def controller_env(hand: str) -> dict[str, str]:
+        return {**env, "MM_CONTROLLER_HAND": hand, "MM_BUS_INSTANCE": f"{hand}-ctl"}
+
     dataset = default_dataset.save(data / "demos.npz")
     with (
         python_module("services.store", env=env) as store,
-        python_module("services.physics", env=physics_env) as physics,
-        python_module("services.controller", env=controller_env) as controller,
+        python_module("services.physics", env=physics_env(HAND)) as physics,
+        python_module("services.controller", env=controller_env(HAND)) as controller,
+        python_module("services.physics", env=physics_env(HAND2)) as physics2,
+        python_module("services.controller", env=controller_env(HAND2)) as controller2,
+        python_module("services.physics", env=physics_env(LONE)) as lone,
     ):
         store.wait_for_line("store ready", timeout=60)
         with StoreClient(url=env["MM_STORE_URL"], timeout_s=120) as client:
@@ -101,15 +111,17 @@ def services(router_endpoint: str, default_dataset, structured_manifold,
                           method="structured")  # fmt: skip
             paper = build(default_dataset, "paper").manifold
             client.upload("cap-turning-paper", paper.to_dict(), method="paper")
-        physics.wait_for_line("physics ready", timeout=60)
-        controller.wait_for_line("ready", timeout=60)
+        for proc in (physics, physics2, lone):
+            proc.wait_for_line("physics ready", timeout=60)
+        for proc in (controller, controller2):
+            proc.wait_for_line("ready", timeout=60)
         yield {"env": env, "dataset": str(dataset), "dir": data}
 
 
-def _evaluate(services: dict, *args: str) -> subprocess.CompletedProcess:
+def _evaluate(services: dict, *args: str, hands: tuple[str, ...] = (HAND,)):
     return subprocess.run(
         [sys.executable, "-m", "services.cli", "evaluate", "--task", "cap-turning", "--hand",
-         HAND, "--dataset", services["dataset"], *args],
+         *hands, "--dataset", services["dataset"], *args],
         env=services["env"], cwd=REPO, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
 
@@ -146,3 +158,54 @@ def test_bus_and_in_process_runners_agree(services: dict, tmp_path: Path) -> Non
         assert bus["max_backward_deg"] == pytest.approx(local["max_backward_deg"], abs=1e-6)
         assert bus["estimated_radius_cm"] == local["estimated_radius_cm"]
         assert bus["success"] == local["success"]
+
+
+def _per_trial(path: Path) -> dict[str, list[dict]]:
+    """Every trial of a trials file, without its wall time (the one thing a worker changes)."""
+    per = json.loads(path.read_text())["per_trial"]
+    return {m: [{k: v for k, v in t.items() if k != "wall_s"} for t in ts] for m, ts in per.items()}
+
+
+def test_trials_do_not_depend_on_the_workers(services: dict, tmp_path: Path) -> None:
+    """The same seeds on one in-process worker, on two worker processes, and through two
+    physics + controller pairs on the bus: the same trials, each pair taking some."""
+    args = ("--trials", "1", "--seed", "11", "--methods", "structured-closed", "paper", "--json")
+    runs = {
+        "inprocess-1": ("--runner", "inprocess"),
+        "inprocess-2": ("--runner", "inprocess", "--workers", "2"),
+        "bus-2": ("--runner", "bus", "--min-workers", "2"),
+    }
+    per_trial, workers = {}, {}
+    for label, runner in runs.items():
+        out = tmp_path / f"{label}.json"
+        res = _evaluate(services, *args, *runner, "--trials-file", str(out), hands=(HAND, HAND2))
+        assert res.returncode == 0, res.stdout + res.stderr
+        workers[label] = json.loads(res.stdout)["workers"]
+        per_trial[label] = _per_trial(out)
+    assert workers["inprocess-1"] == {"inprocess0": 2}
+    assert set(workers["inprocess-2"]) == {"inprocess0", "inprocess1"}
+    assert set(workers["bus-2"]) == {HAND, HAND2}
+    for label in runs:
+        assert sum(workers[label].values()) == 2
+    local = per_trial["inprocess-1"]
+    assert per_trial["inprocess-2"] == local  # bit for bit: the same logic in another process
+    for method, trials in local.items():
+        for bus, here in zip(per_trial["bus-2"][method], trials, strict=True):
+            assert bus["seed"] == here["seed"] and bus["error"] is None
+            assert bus["net_rotation_deg"] == pytest.approx(here["net_rotation_deg"], abs=1e-6)
+            assert bus["max_backward_deg"] == pytest.approx(here["max_backward_deg"], abs=1e-6)
+            assert bus["success"] == here["success"]
+
+
+def test_a_physics_without_its_controller_is_not_used(services: dict) -> None:
+    res = _evaluate(services, "--trials", "1", "--methods", "paper", "--wait", "3",
+                    hands=(LONE,))  # fmt: skip
+    assert res.returncode == 2, res.stdout + res.stderr
+    last = res.stderr.strip().splitlines()[-2:]  # the error, and how to start a pair
+    assert f"no controller serves hand {LONE}" in last[0], res.stderr
+    assert "MM_CONTROLLER_HAND" in last[1]
+
+
+def test_bad_workers_are_refused(services: dict) -> None:
+    res = _evaluate(services, "--trials", "1", "--runner", "bus", "--workers", "2")
+    assert res.returncode == 2 and "--workers is for --runner inprocess" in res.stderr

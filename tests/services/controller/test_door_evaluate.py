@@ -104,9 +104,9 @@ def test_train_then_evaluate_the_door(services: dict[str, str], tmp_path: Path) 
             assert local["methods"][name]["per_trial"] == r["per_trial"], (workers, name)
 
 
-def test_workers_are_for_the_inprocess_door_runner(services: dict[str, str]) -> None:
-    for extra in (["--workers", "2"], ["--workers", "2", "--task", "cap-turning",
-                                       "--runner", "inprocess"], ["--workers", "0"]):  # fmt: skip
+def test_workers_are_for_the_inprocess_runner(services: dict[str, str]) -> None:
+    for extra in (["--workers", "2"], ["--workers", "2", "--task", "cap-turning"],
+                  ["--workers", "0"], ["--workers", "65", "--runner", "inprocess"]):  # fmt: skip
         res = _manifolds(services, "evaluate", "--trials", "1", *extra)
         assert res.returncode == 2, res.stdout + res.stderr
         assert "--workers" in res.stderr
