@@ -1,12 +1,14 @@
 """Closed-loop cap-turning trials in process with ``ClosedLoopConfig`` overrides, for
 tuning on seeds apart from the reported ones (docs/controller.md, "Closed loop").
 
-    python examples/cap_closed_ablation.py --seed 0 --trials 40 \\
+    python examples/cap_closed_ablation.py --seed 0 --trials 40 [--workers 2] \\
         --dataset data/demos.npz --config '{"release_ik": false, "reestimate": true}'
 
 The manifolds come from the store (``<manifold>-structured``, as ``manifolds evaluate``
-loads them); prints every failed trial and the tally. ``--offsets``: also the bottle offset
-the closed loop localised at the grasp against the scene's, per trial, and the RMS error.
+loads them); prints every failed trial and the tally. ``--workers N``: the trials on N
+processes (the same outcomes). ``--offsets``: also the bottle offset the closed loop
+localised at the grasp against the scene's, per trial, and the RMS error (in this
+process: one worker).
 """
 
 from __future__ import annotations
@@ -44,17 +46,21 @@ def main() -> None:
     p.add_argument("--dataset", default=evaluate_cap.DEFAULT_DATASET)
     p.add_argument("--manifold", default=evaluate_cap.DEFAULT_MANIFOLD)
     p.add_argument("--config", default="{}", help="ClosedLoopConfig fields as JSON")
+    p.add_argument("--workers", type=int, default=1, help="trials on N processes (1)")
     p.add_argument("--offsets", action="store_true", help="the localised bottle offsets too")
     args = p.parse_args()
+    if args.offsets and args.workers != 1:
+        p.error("--offsets notes the centres in this process: use --workers 1")
     config = closed_loop.ClosedLoopConfig(**json.loads(args.config))
     if args.offsets:
         runner.ClosedLoopTurn = functools.partial(_NotingCentre, config=config)
     manifolds, _ = evaluate_cap.load_manifolds(args.manifold, ["structured-closed"])
     demo = cap.demonstrated_degrees(Dataset.load(args.dataset))
     settings = cap.TrialSettings(perturb=args.perturb, cycles=3, demonstrated=demo)
-    backend = cap.InProcess(manifolds, closed=config)  # the grasp's knobs too
-    trials = [cap.run_trial(backend, s, "structured-closed", settings)
-              for s in range(args.seed, args.seed + args.trials)]  # fmt: skip
+    seeds = list(range(args.seed, args.seed + args.trials))
+    run = evaluate_cap.evaluate_inprocess(manifolds, ["structured-closed"], seeds, settings,
+                                          workers=args.workers, closed=config)  # fmt: skip
+    trials = run.results["structured-closed"]
     for t in trials:
         if not t.success:
             print(f"seed {t.seed} r={t.scene['cap_radius_cm']:.2f} est={t.estimated_radius_cm} "

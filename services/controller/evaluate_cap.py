@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from services.controller import cap
+from services.controller.closed_loop import ClosedLoopConfig
 from shared.bus import BusError, open_session
 from shared.dataset import Dataset, DatasetError
 from shared.errors import ManifoldsError
@@ -137,8 +138,9 @@ def _run_pool(methods, seeds, source, open_worker, run_one, progress=None, **poo
 _CHILD: dict[str, Any] = {}
 
 
-def _child_init(manifolds: dict[str, Any], settings: cap.TrialSettings, promp) -> None:
-    _CHILD.update(backend=cap.InProcess(manifolds), settings=settings, promp=promp)
+def _child_init(manifolds: dict[str, Any], settings: cap.TrialSettings, promp, closed) -> None:
+    _CHILD.update(backend=cap.InProcess(manifolds, closed=closed), settings=settings,
+                  promp=promp)  # fmt: skip
 
 
 def _child_trial(method: str, seed: int) -> cap.CapTrial:
@@ -148,10 +150,11 @@ def _child_trial(method: str, seed: int) -> cap.CapTrial:
 class _ChildWorker:
     """One worker process running trials on the physics logic (``cap.InProcess``)."""
 
-    def __init__(self, manifolds: dict[str, Any], settings: cap.TrialSettings, promp) -> None:
+    def __init__(self, manifolds: dict[str, Any], settings: cap.TrialSettings, promp,
+                 closed: ClosedLoopConfig | None) -> None:  # fmt: skip
         self._pool = ProcessPoolExecutor(
             1, mp_context=multiprocessing.get_context("spawn"), initializer=_child_init,
-            initargs=(manifolds, settings, promp),
+            initargs=(manifolds, settings, promp, closed),
         )  # fmt: skip
 
     def trial(self, item: MethodItem) -> cap.CapTrial:
@@ -169,17 +172,19 @@ def evaluate_inprocess(
     promp=None,
     progress=None,
     workers: int = 1,
+    closed: ClosedLoopConfig | None = None,
 ) -> MethodsRun:
     """The trials on the physics logic: here (``workers`` 1) or on that many processes of
-    their own, each taking the next trial when its last is done (the same outcomes)."""
+    their own, each taking the next trial when its last is done (the same outcomes);
+    ``closed``: the closed loop's knobs (its defaults unless given)."""
     if workers <= 1:
         return _run_pool(methods, seeds, StaticWorkers(["inprocess0"]),
-                         _yielding(cap.InProcess(manifolds)), _trial_runner(settings, promp),
-                         progress)  # fmt: skip
+                         _yielding(cap.InProcess(manifolds, closed=closed)),
+                         _trial_runner(settings, promp), progress)  # fmt: skip
 
     @contextmanager
     def child(_name: str) -> Iterator[_ChildWorker]:
-        worker = _ChildWorker(manifolds, settings, promp)
+        worker = _ChildWorker(manifolds, settings, promp, closed)
         try:
             yield worker
         finally:
