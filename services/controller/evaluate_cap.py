@@ -102,12 +102,6 @@ def summarise(trials: list[cap.CapTrial]) -> dict[str, Any]:
     }
 
 
-def evaluate(backend, methods, seeds, settings, promp=None, progress=None):
-    """Every method's trials at ``seeds`` on one ``backend``, here (no pool)."""
-    return _run_pool(methods, seeds, StaticWorkers(["local"]), _yielding(backend),
-                     _trial_runner(settings, promp), progress).results  # fmt: skip
-
-
 @contextmanager
 def _held(value):
     yield value
@@ -120,6 +114,7 @@ def _yielding(backend):
 def _trial_runner(settings: cap.TrialSettings, promp):
     def run_one(backend, item: MethodItem) -> cap.CapTrial:
         trial = cap.run_trial(backend, item.seed, item.method, settings, promp)
+        # a bus pair that has gone: the trial was not the method's failure (in process: no)
         if trial.error is not None and not getattr(backend, "alive", lambda: True)():
             raise WorkerLost(f"hand {backend.hand}: {trial.error}")  # its trial goes back
         return trial
@@ -196,10 +191,6 @@ def evaluate_inprocess(
 
 
 # --- bus workers: physics + controller pairs, one per hand -------------------------------------
-class _Refused(Exception):
-    """The run cannot start (a named hand of another task or clock, no pairs): exit code 2."""
-
-
 @contextmanager
 def _bus_worker(
     session: Any, hand: str, manifold: str, wait_s: float, unpaired: dict[str, str]
@@ -226,15 +217,16 @@ def evaluate_bus(
     promp=None,
     progress=None,
     hands: list[str] | None = None,
-    wait_s: float = 30.0,
+    wait_s: float = 10.0,
     min_workers: int = 1,
 ) -> MethodsRun:
     """The trials on every physics + controller pair of the task the bus has (or the
-    ``hands`` named), each pair taking the next trial when it is free."""
+    ``hands`` named), each pair taking the next trial when it is free. :class:`NoWorkers`
+    (saying why and how to start a pair) if the run cannot start or no pair is left."""
     for hand in hands or []:  # named ones: a wrong one is an error, not skipped
         info = PhysicsClient(session, hand).info()
         if info.task.get("name") != task.TASK or info.clock.clock != "lockstep":
-            raise _Refused(
+            raise NoWorkers(
                 f"physics {hand} runs {info.task.get('name')} with the {info.clock.clock} "
                 f"clock; start one: MM_PHYSICS_HAND={hand} MM_PHYSICS_CLOCK=lockstep "
                 "python -m services.physics"
@@ -250,7 +242,7 @@ def evaluate_bus(
             )  # fmt: skip
         except NoWorkers as exc:
             refused = "; ".join(f"{h}: {why}" for h, why in {**source.refused, **unpaired}.items())
-            raise _Refused(
+            raise NoWorkers(
                 f"{exc}"
                 + (f" (not used: {refused})" if refused else "")
                 + f"\n(start a pair: MM_PHYSICS_HAND={DEFAULT_HAND} MM_PHYSICS_CLOCK=lockstep "
@@ -342,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
             with open_session(load(BusSettings)) as session:
                 run = evaluate_bus(session, name, methods, seeds, settings, promp, progress,
                                    args.hands, args.wait, args.min_workers)  # fmt: skip
-    except _Refused as exc:
+    except NoWorkers as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except BusError as exc:
