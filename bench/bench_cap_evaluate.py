@@ -106,7 +106,7 @@ def main() -> None:
                         promp,
                         hands=h,
                         min_workers=len(h),
-                    )  # fmt: skip
+                    )
                 )
     (_, first), *_ = runs.values()
     print(f"dataset: {source}; {LOCAL_TRIALS} (in process) or {TRIALS} (bus) seeds x "

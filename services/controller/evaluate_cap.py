@@ -20,7 +20,7 @@ import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -102,20 +102,19 @@ def summarise(trials: list[cap.CapTrial]) -> dict[str, Any]:
     }
 
 
-@contextmanager
-def _held(value):
-    yield value
-
-
-def _yielding(backend):
-    return lambda _name: _held(backend)
-
-
 def _trial_runner(settings: cap.TrialSettings, promp):
     def run_one(backend, item: MethodItem) -> cap.CapTrial:
-        trial = cap.run_trial(backend, item.seed, item.method, settings, promp)
-        # a bus pair that has gone: the trial was not the method's failure (in process: no)
-        if trial.error is not None and not getattr(backend, "alive", lambda: True)():
+        return cap.run_trial(backend, item.seed, item.method, settings, promp)
+
+    return run_one
+
+
+def _bus_trial_runner(settings: cap.TrialSettings, promp):
+    run_trial = _trial_runner(settings, promp)
+
+    def run_one(backend: cap.Bus, item: MethodItem) -> cap.CapTrial:
+        trial = run_trial(backend, item)
+        if trial.error is not None and not backend.alive():  # the pair went, not the method
             raise WorkerLost(f"hand {backend.hand}: {trial.error}")  # its trial goes back
         return trial
 
@@ -174,7 +173,7 @@ def evaluate_inprocess(
     ``closed``: the closed loop's knobs (its defaults unless given)."""
     if workers <= 1:
         return _run_pool(methods, seeds, StaticWorkers(["inprocess0"]),
-                         _yielding(cap.InProcess(manifolds, closed=closed)),
+                         lambda _name: nullcontext(cap.InProcess(manifolds, closed=closed)),
                          _trial_runner(settings, promp), progress)  # fmt: skip
 
     @contextmanager
@@ -237,7 +236,7 @@ def evaluate_bus(
             return _run_pool(
                 methods, seeds, source,
                 lambda hand: _bus_worker(session, hand, name, wait_s, unpaired),
-                _trial_runner(settings, promp), progress,
+                _bus_trial_runner(settings, promp), progress,
                 wait_s=wait_s, min_workers=min_workers,
             )  # fmt: skip
         except NoWorkers as exc:

@@ -31,7 +31,7 @@ class DemoConfig:
     #: the turns' physics clock: "realtime" (at physics_speed, the controller racing the
     #: simulation as on a robot) or "lockstep" (each state one step request: the same turns
     #: whatever the load; --quick's default, so CI checks every turn exactly)
-    turn_clock: str = "realtime"
+    turn_clock: Clock = "realtime"
     methods: tuple[str, ...] = METHODS
     #: an authenticated, access-controlled bus (shared.bus_access; like `manifolds up --secure`)
     secure: bool = False

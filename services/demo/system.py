@@ -34,6 +34,7 @@ from pathlib import Path
 
 from shared.bus_access import LocalSecurity
 from shared.errors import UnavailableError
+from shared.messages.physics import Clock
 from shared.supervisor import Child, Supervisor
 
 log = logging.getLogger("mm.demo")
@@ -162,7 +163,7 @@ class DemoSystem:
         ]  # fmt: skip
 
     def turn_children(
-        self, pairs: int = 1, clock: str = "realtime"
+        self, pairs: int = 1, clock: Clock = "realtime"
     ) -> tuple[list[str], list[Child]]:
         """(hand ids, children): ``pairs`` physics + controller pairs, hands ``rh``,
         ``rh1``, ... (the keys carry the hand, so the pairs do not meet); physics on the
