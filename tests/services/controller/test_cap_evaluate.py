@@ -132,44 +132,16 @@ def test_a_missing_manifold_is_a_clear_error(services: dict) -> None:
     assert "no-such-cap-paper" in res.stderr and "manifolds train" in res.stderr
 
 
-def test_bus_and_in_process_runners_agree(services: dict, tmp_path: Path) -> None:
-    """One seeded trial of every method both ways: lockstep physics driven by the
-    controller service gives the same trial as the in-process runner."""
-    reports = {}
-    for runner in ("bus", "inprocess"):
-        trials = tmp_path / f"{runner}.json"
-        res = _evaluate(services, "--trials", "1", "--seed", "4", "--runner", runner,
-                        "--json", "--trials-file", str(trials), "--plot",
-                        str(tmp_path / f"{runner}.png"))  # fmt: skip
-        assert res.returncode == 0, res.stdout + res.stderr
-        report = json.loads(res.stdout)
-        assert report["task"] == "cap-turning" and report["seed"] == 4
-        assert set(report["methods"]) == set(cap.METHODS)
-        for r in report["methods"].values():
-            assert r["trials"] == 1 and r["success_rate"] == r["successes"]
-            assert r["wilson95"][0] <= r["success_rate"] <= r["wilson95"][1]
-        assert (tmp_path / f"{runner}.png").stat().st_size > 0
-        reports[runner] = json.loads(trials.read_text())["per_trial"]
-    for method in cap.METHODS:
-        bus, local = reports["bus"][method][0], reports["inprocess"][method][0]
-        assert bus["scene"] == local["scene"] == draw_perturbation(4, "default")
-        assert bus["error"] is None and local["error"] is None
-        assert bus["net_rotation_deg"] == pytest.approx(local["net_rotation_deg"], abs=1e-6)
-        assert bus["max_backward_deg"] == pytest.approx(local["max_backward_deg"], abs=1e-6)
-        assert bus["estimated_radius_cm"] == local["estimated_radius_cm"]
-        assert bus["success"] == local["success"]
-
-
 def _per_trial(path: Path) -> dict[str, list[dict]]:
     """Every trial of a trials file, without its wall time (the one thing a worker changes)."""
     per = json.loads(path.read_text())["per_trial"]
     return {m: [{k: v for k, v in t.items() if k != "wall_s"} for t in ts] for m, ts in per.items()}
 
 
-def test_trials_do_not_depend_on_the_workers(services: dict, tmp_path: Path) -> None:
-    """The same seeds on one in-process worker, on two worker processes, and through two
-    physics + controller pairs on the bus: the same trials, each pair taking some."""
-    args = ("--trials", "1", "--seed", "11", "--methods", "structured-closed", "paper", "--json")
+def test_trials_do_not_depend_on_the_runner_or_the_workers(services: dict, tmp_path: Path) -> None:
+    """One seeded trial of every method on one in-process worker, on two worker processes,
+    and through two lockstep physics + controller pairs on the bus: the same trials, each
+    pair taking some. (One test, three runs: each run of the command costs seconds.)"""
     runs = {
         "inprocess-1": ("--runner", "inprocess"),
         "inprocess-2": ("--runner", "inprocess", "--workers", "2"),
@@ -177,24 +149,35 @@ def test_trials_do_not_depend_on_the_workers(services: dict, tmp_path: Path) -> 
     }
     per_trial, workers = {}, {}
     for label, runner in runs.items():
-        out = tmp_path / f"{label}.json"
-        res = _evaluate(services, *args, *runner, "--trials-file", str(out), hands=(HAND, HAND2))
+        out, plot = tmp_path / f"{label}.json", tmp_path / f"{label}.png"
+        res = _evaluate(services, "--trials", "1", "--seed", "4", "--json", *runner,
+                        "--trials-file", str(out), "--plot", str(plot),
+                        hands=(HAND, HAND2))  # fmt: skip
         assert res.returncode == 0, res.stdout + res.stderr
-        workers[label] = json.loads(res.stdout)["workers"]
+        report = json.loads(res.stdout)
+        assert report["task"] == "cap-turning" and report["seed"] == 4
+        assert set(report["methods"]) == set(cap.METHODS)
+        for r in report["methods"].values():
+            assert r["trials"] == 1 and r["success_rate"] == r["successes"]
+            assert r["wilson95"][0] <= r["success_rate"] <= r["wilson95"][1]
+        assert plot.stat().st_size > 0
+        workers[label] = report["workers"]
         per_trial[label] = _per_trial(out)
-    assert workers["inprocess-1"] == {"inprocess0": 2}
+    assert workers["inprocess-1"] == {"inprocess0": len(cap.METHODS)}
     assert set(workers["inprocess-2"]) == {"inprocess0", "inprocess1"}
     assert set(workers["bus-2"]) == {HAND, HAND2}
     for label in runs:
-        assert sum(workers[label].values()) == 2
+        assert sum(workers[label].values()) == len(cap.METHODS)
     local = per_trial["inprocess-1"]
     assert per_trial["inprocess-2"] == local  # bit for bit: the same logic in another process
-    for method, trials in local.items():
-        for bus, here in zip(per_trial["bus-2"][method], trials, strict=True):
-            assert bus["seed"] == here["seed"] and bus["error"] is None
-            assert bus["net_rotation_deg"] == pytest.approx(here["net_rotation_deg"], abs=1e-6)
-            assert bus["max_backward_deg"] == pytest.approx(here["max_backward_deg"], abs=1e-6)
-            assert bus["success"] == here["success"]
+    for method in cap.METHODS:
+        (bus,), (here,) = per_trial["bus-2"][method], local[method]
+        assert bus["scene"] == here["scene"] == draw_perturbation(4, "default")
+        assert bus["error"] is None and here["error"] is None
+        assert bus["net_rotation_deg"] == pytest.approx(here["net_rotation_deg"], abs=1e-6)
+        assert bus["max_backward_deg"] == pytest.approx(here["max_backward_deg"], abs=1e-6)
+        assert bus["estimated_radius_cm"] == here["estimated_radius_cm"]
+        assert bus["success"] == here["success"]
 
 
 def test_a_physics_without_its_controller_is_not_used(services: dict) -> None:
