@@ -14,6 +14,7 @@ defaults' tally for comparison and the best draws.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import random
 import sys
@@ -46,7 +47,7 @@ def main() -> int:
         p.error(f"--space is not JSON: {exc}")
     if not isinstance(space, dict) or not all(isinstance(v, list) and v for v in space.values()):
         p.error("--space must map each field to a non-empty list of values")
-    fields = set(closed_loop.ClosedLoopConfig.__dataclass_fields__)
+    fields = {f.name for f in dataclasses.fields(closed_loop.ClosedLoopConfig)}
     unknown = sorted(set(space) - fields)
     if unknown:
         p.error(f"not ClosedLoopConfig fields: {', '.join(unknown)}")
