@@ -21,6 +21,7 @@ import numpy as np
 
 from services.controller import cap, closed_loop, evaluate_cap, runner
 from shared.dataset import Dataset
+from shared.errors import InputError
 from shared.scene import CAP_CENTRE
 
 
@@ -51,7 +52,10 @@ def main() -> None:
     args = p.parse_args()
     if args.offsets and args.workers != 1:
         p.error("--offsets notes the centres in this process: use --workers 1")
-    config = closed_loop.ClosedLoopConfig(**json.loads(args.config))
+    try:
+        config = closed_loop.config_from_json(args.config)
+    except InputError as exc:
+        p.error(f"--config: {exc}")
     if args.offsets:
         runner.ClosedLoopTurn = functools.partial(_NotingCentre, config=config)
     manifolds, _ = evaluate_cap.load_manifolds(args.manifold, ["structured-closed"])

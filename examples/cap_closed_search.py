@@ -14,13 +14,13 @@ defaults' tally for comparison and the best draws.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import random
 import sys
 
 from services.controller import cap, closed_loop, evaluate_cap
 from shared.dataset import Dataset
+from shared.errors import InputError
 
 
 def draw_configs(space: dict[str, list], draws: int, seed: int) -> list[dict]:
@@ -47,10 +47,12 @@ def main() -> int:
         p.error(f"--space is not JSON: {exc}")
     if not isinstance(space, dict) or not all(isinstance(v, list) and v for v in space.values()):
         p.error("--space must map each field to a non-empty list of values")
-    fields = {f.name for f in dataclasses.fields(closed_loop.ClosedLoopConfig)}
-    unknown = sorted(set(space) - fields)
-    if unknown:
-        p.error(f"not ClosedLoopConfig fields: {', '.join(unknown)}")
+    for name, values in space.items():
+        for value in values:  # each value on its own: a bad one is named before any trial
+            try:
+                closed_loop.config_from_json(json.dumps({name: value}))
+            except InputError as exc:
+                p.error(f"--space: {exc}")
     manifolds, _ = evaluate_cap.load_manifolds(args.manifold, ["structured-closed"])
     demo = cap.demonstrated_degrees(Dataset.load(args.dataset))
     settings = cap.TrialSettings(perturb=args.perturb, cycles=3, demonstrated=demo)
@@ -59,7 +61,7 @@ def main() -> int:
     def tally(config: dict) -> tuple[int, list[int]]:
         run = evaluate_cap.evaluate_inprocess(
             manifolds, ["structured-closed"], seeds, settings, workers=args.workers,
-            closed=closed_loop.ClosedLoopConfig(**config),
+            closed=closed_loop.config_from_json(json.dumps(config)),
         )  # fmt: skip
         trials = run.results["structured-closed"]
         return sum(t.success for t in trials), [t.seed for t in trials if not t.success]

@@ -29,6 +29,7 @@ from services.controller.local import LocalHandLink
 from services.controller.runner import TurnRunner, grasp_hold_fall
 from services.controller.settings import ControllerSettings
 from shared import scene as sc
+from shared.errors import InputError
 from shared.hand_model import FINGERTIPS
 from shared.tasks.cap_turning import draw_perturbation
 
@@ -72,7 +73,10 @@ def main() -> None:
     p.add_argument("--to", dest="t_to", type=float, default=math.inf, help="last sim time [s]")
     p.add_argument("--every", type=int, default=1, help="print every n-th state")
     args = p.parse_args()
-    config = closed_loop.ClosedLoopConfig(**json.loads(args.config))
+    try:
+        config = closed_loop.config_from_json(args.config)
+    except InputError as exc:
+        p.error(f"--config: {exc}")
     manifolds, _ = evaluate_cap.load_manifolds(args.manifold, ["structured-closed"])
     manifold = manifolds["structured"]
     scene = draw_perturbation(args.seed, args.perturb)

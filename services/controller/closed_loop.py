@@ -32,11 +32,13 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from services.controller.grasp_phases import fingertip_axis_distance, radius_at_phase
 from services.controller.policy import GraspPlan, opposing, smoothstep
 from shared.capturn import FINGERS as IK_TIPS
 from shared.capturn import FingertipIK
+from shared.errors import InputError
 from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 
 
@@ -146,6 +148,28 @@ class ClosedLoopConfig:
     # closes on a small cap at a deeply extrapolated radius (0.5-0.8 cm for caps of
     # 1.4-1.7), and turning there wound the cap back 20-120 deg
     extrapolate_max_cm: float = 0.5
+
+    # for config_from_json: an unknown field or a value of the wrong type is an error
+    # (no "0.5" -> 0.5, no 1 -> True)
+    __pydantic_config__ = ConfigDict(extra="forbid", strict=True)
+
+
+def config_from_json(text: str) -> ClosedLoopConfig:
+    """The defaults with the fields of a JSON object overridden, each checked against its
+    type (an int serves for a float). :class:`~shared.errors.InputError` naming the field
+    for an unknown field, a value of the wrong type or text that is not a JSON object."""
+    try:
+        return _CONFIG_ADAPTER.validate_json(text)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(part) for part in err["loc"])
+        if err["type"] == "unexpected_keyword_argument":
+            raise InputError(f"{where}: not a ClosedLoopConfig field", field=where) from None
+        got = f" (got {err['input']!r})" if where else ""
+        raise InputError(f"{where or 'config'}: {err['msg']}{got}", field=where or None) from None
+
+
+_CONFIG_ADAPTER = TypeAdapter(ClosedLoopConfig)
 
 
 def contact_window(plan: GraspPlan, radius_cm: float, window_cm: float, steps: int = 200):
