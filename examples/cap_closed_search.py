@@ -41,6 +41,8 @@ def main() -> int:
     p.add_argument("--manifold", default=evaluate_cap.DEFAULT_MANIFOLD)
     p.add_argument("--workers", type=int, default=1, help="trials on N processes (1)")
     args = p.parse_args()
+    if args.draws < 1 or args.trials < 1:
+        p.error("--draws and --trials must be at least 1")
     try:
         space = json.loads(args.space)
     except json.JSONDecodeError as exc:

@@ -58,6 +58,8 @@ def test_bad_config_names_the_field(text, field, says):
          "--config: nope: not a ClosedLoopConfig field"),
         ("cap_closed_search.py", ["--space", '{"lift_lead": [0.03, "x"]}'],
          "--space: lift_lead: Input should be a valid number (got 'x')"),
+        ("cap_closed_search.py", ["--space", '{"lift_lead": [0.03]}', "--draws", "0"],
+         "--draws and --trials must be at least 1"),
     ],
 )  # fmt: skip
 def test_the_tuning_commands_refuse_a_bad_config_before_any_trial(script, args, says):
