@@ -55,9 +55,11 @@ class ClosedLoopConfig:
     cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
     contacts (``localise``, from 2 cm), limiting each tip's pressing force, the command
     giving way (``tip_force_limit_n``, ``force_yield``), and beyond the trained radii
-    turning at most ``extrapolate_max_cm`` past the border. Waiting, slip regrasp, the early
-    release, the radius-coordinate lift, the release pause and the backward guard in every
-    phase (``guard_deg``) are implemented but off: each turned fewer trials."""
+    turning at most ``extrapolate_max_cm`` past the border; the tips landing on the cap at
+    a third of the phase's speed (``land_speed``), and with that the backward guard in every
+    phase (``guard_deg``, 4 deg; alone it turned fewer trials). Waiting, slip regrasp, the
+    early release, the radius-coordinate lift and the release pause are implemented but
+    off: each turned fewer trials."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
@@ -112,7 +114,9 @@ class ClosedLoopConfig:
     # measured posture, the pressing offset dropped) and holds, time standing still, until
     # the cap stops; then the cycle goes on from the window's end (inside it) or from where
     # it stood, blending onto the manifold as the release does
-    guard_deg: float = math.inf
+    # (tenth round: 4 deg with the landing below; without it the guard fired on the cap's
+    # ordinary recoil after the tips land, 2-4 deg, and cost the turning)
+    guard_deg: float = 4.0
     guard_lift_s: float = 0.04  # the lift-off takes this long
     guard_min_s: float = 0.1  # held at least this long
     guard_max_s: float = 0.6  # and at most this long
@@ -148,6 +152,20 @@ class ClosedLoopConfig:
     # closes on a small cap at a deeply extrapolated radius (0.5-0.8 cm for caps of
     # 1.4-1.7), and turning there wound the cap back 20-120 deg
     extrapolate_max_cm: float = 0.5
+    # landing: from land_before (cycles) before the window's start to land_after into it the
+    # phase runs at land_speed of its speed. The tips reaching the cap at the demonstrated
+    # speed flicked it forward (up to 70 deg/s) and it recoiled 2-4 deg: most trials' largest
+    # backward motion (tenth round)
+    land_speed: float = 0.3
+    land_before: float = 0.06
+    land_after: float = 0.08
+
+    def __post_init__(self) -> None:
+        if not self.land_speed > 0:  # the phase would stand still at every window's start
+            raise ValueError(f"land_speed must be > 0, got {self.land_speed}")
+        for name in ("land_before", "land_after"):
+            if not 0 <= getattr(self, name) <= 0.5:
+                raise ValueError(f"{name} must be within 0..0.5 cycles, got {getattr(self, name)}")
 
     # for config_from_json: an unknown field or a value of the wrong type is an error
     # (no "0.5" -> 0.5, no 1 -> True)
@@ -381,7 +399,7 @@ class ClosedLoopTurn:
         # the highest cap angle since the window ended (inside it: the present one)
         self._cap_max = cap_angle if in_window else max(self._cap_max, cap_angle)
         if advance:
-            self.phase += dt / self.cycle_s
+            self.phase += self._phase_rate() * dt / self.cycle_s
         lift = self._lift(t, self.phase % 1.0)  # 0..1 of the release
         r_cmd = self.radius_cm - self.close_cm + lift * self.lift_cm
         q_cmd = self.plan.posture(self.phase, r_cmd)
@@ -402,6 +420,13 @@ class ClosedLoopTurn:
                 self._lift_off = None
         self._last_cmd = q_cmd
         return q_cmd, self.phase, r_cmd
+
+    def _phase_rate(self) -> float:
+        """The share of the phase's speed at this phase: ``land_speed`` around the window's
+        start, where the tips land on the cap, else 1."""
+        c = self.config
+        to_start = (self.phase % 1.0 - self.w_start + 0.5) % 1.0 - 0.5  # signed, in cycles
+        return c.land_speed if -c.land_before <= to_start < c.land_after else 1.0
 
     def _guard_step(self, t: float, dt: float, q, cap_angle: float, touching: dict[str, bool]):
         """The backward guard: the command while it holds the hand off the cap, else None."""
