@@ -1,5 +1,6 @@
 """The closed loop's second-round mechanisms (docs/controller.md, "Closed loop"): the
-backward guard (off: no better on the tuning seeds), localising the cap at the grasp (on
+backward guard (off until the tenth round, on at 4 deg since, with the landing of
+test_closed_landing.py), localising the cap at the grasp (on
 since the third round, with the circle fit of test_closed_force.py; here each tip's rim
 offset, ``localise_circle`` off) and freezing the touching tips in the grasp (on). Each is
 checked to do what it says, on the suite's real manifold and the hand's real kinematics /
