@@ -13,9 +13,7 @@ import math
 import numpy as np
 
 from services.controller import cap
-from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn, _release_ik
-from services.controller.grasp_phases import find_grasp_phases
-from services.controller.policy import GraspPlan
+from services.controller.closed_loop import ClosedLoopConfig, _release_ik
 from shared.capturn import CapTurnCycle
 from shared.scene import CAP_CENTRE
 
@@ -24,26 +22,16 @@ SEED_CREEP = 34  # the thumb meets the off-centre cap first
 ALL = {"th": True, "ff": True, "mf": True, "rf": True, "lf": False}
 
 
-def _loop(manifold, config: ClosedLoopConfig, phase0: float | None = None) -> ClosedLoopTurn:
-    phases = find_grasp_phases(manifold)
-    lo, hi = manifold.radius_range
-    plan = GraspPlan(manifold, q_start=np.zeros(24), phase_pre=phases.pre,
-                     phase_contact=phases.contact, r_open=hi + 0.5, r_closed=lo - 2.0,
-                     r_data_min=lo, r_data_max=hi)  # fmt: skip
-    return ClosedLoopTurn(plan, manifold, phase0=phases.contact if phase0 is None else phase0,
-                          radius_cm=RADIUS, cycle_s=2.0, cycles=1, config=config)  # fmt: skip
-
-
 def _axis_mm(q: np.ndarray) -> dict[str, float]:
     tips = _release_ik().tip_positions(q)
     return {k: 1000 * float(np.linalg.norm(tips[k][:2] - CAP_CENTRE[:2])) for k in ALL if ALL[k]}
 
 
 def test_the_guard_lifts_the_tips_off_and_stands_still_while_the_cap_falls(
-    structured_manifold,
+    closed_loop_turn,
 ) -> None:
     config = ClosedLoopConfig(guard_deg=2.0, guard_resume_end=False)
-    loop = _loop(structured_manifold, config)
+    loop = closed_loop_turn(config, radius_cm=RADIUS)
     dt, t = 0.002, 0.0
     q = loop.plan.posture(loop.phase, RADIUS)  # the measured posture: on the manifold
     for _ in range(20):  # the cap at its best: the cycle goes on
@@ -72,13 +60,13 @@ def test_the_guard_lifts_the_tips_off_and_stands_still_while_the_cap_falls(
 
 
 def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
-    structured_manifold,
+    closed_loop_turn,
 ) -> None:
     """On a demonstrator posture squeezing a centred 2.5 cm cap, the touching tips put the
     cap within a millimetre of its nominal centre, and the posture shift moves every
     fingertip by that estimate."""
     q = CapTurnCycle(cap_radius_cm=RADIUS).posture_at(0.5)
-    loop = _loop(structured_manifold, ClosedLoopConfig(localise_circle=False))
+    loop = closed_loop_turn(ClosedLoopConfig(localise_circle=False), radius_cm=RADIUS)
     loop._localise(q, ALL)
     offset = loop.centre[:2] - CAP_CENTRE[:2]
     assert np.linalg.norm(offset) < 0.001, offset

@@ -6,12 +6,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn, config_from_json
-from services.controller.grasp_phases import find_grasp_phases
-from services.controller.policy import GraspPlan
 from shared.errors import InputError
 
 RADIUS = 2.5
@@ -19,17 +16,11 @@ CYCLE_S = 2.0
 ALL = {"th": True, "ff": True, "mf": True, "rf": True, "lf": False}
 
 
-def _loop(manifold, config: ClosedLoopConfig, before_window: float) -> ClosedLoopTurn:
+def _loop(closed_loop_turn, config: ClosedLoopConfig, before_window: float) -> ClosedLoopTurn:
     """A turn starting ``before_window`` cycles before its contact window."""
-    phases = find_grasp_phases(manifold)
-    lo, hi = manifold.radius_range
-    plan = GraspPlan(manifold, q_start=np.zeros(24), phase_pre=phases.pre,
-                     phase_contact=phases.contact, r_open=hi + 0.5, r_closed=lo - 2.0,
-                     r_data_min=lo, r_data_max=hi)  # fmt: skip
-    probe = ClosedLoopTurn(plan, manifold, phase0=phases.contact, radius_cm=RADIUS,
-                           cycle_s=CYCLE_S, cycles=1, config=config)  # fmt: skip
-    return ClosedLoopTurn(plan, manifold, phase0=(probe.w_start - before_window) % 1.0,
-                          radius_cm=RADIUS, cycle_s=CYCLE_S, cycles=1, config=config)  # fmt: skip
+    w_start = closed_loop_turn(config, radius_cm=RADIUS).w_start
+    return closed_loop_turn(config, phase0=(w_start - before_window) % 1.0, radius_cm=RADIUS,
+                            cycle_s=CYCLE_S)  # fmt: skip
 
 
 def _seconds_through(loop: ClosedLoopTurn, start: float, end: float) -> float:
@@ -51,15 +42,15 @@ def _seconds_through(loop: ClosedLoopTurn, start: float, end: float) -> float:
 
 @pytest.mark.parametrize("land_speed", [0.3, 1.0])
 def test_the_phase_slows_to_land_speed_around_the_window_start(
-    structured_manifold, land_speed: float
+    closed_loop_turn, land_speed: float
 ) -> None:
     config = ClosedLoopConfig(land_speed=land_speed, guard_deg=math.inf)
     span = config.land_before + config.land_after
-    landing = _seconds_through(_loop(structured_manifold, config, 0.1), -config.land_before + 0.005,
+    landing = _seconds_through(_loop(closed_loop_turn, config, 0.1), -config.land_before + 0.005,
                                config.land_after - 0.005)  # fmt: skip
     assert landing == pytest.approx((span - 0.01) * CYCLE_S / land_speed, rel=0.03)
     # before the landing the phase runs at its own speed
-    free = _seconds_through(_loop(structured_manifold, config, 0.2), -0.19, -0.09)
+    free = _seconds_through(_loop(closed_loop_turn, config, 0.2), -0.19, -0.09)
     assert free == pytest.approx(0.1 * CYCLE_S, rel=0.03)
 
 
