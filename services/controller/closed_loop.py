@@ -131,6 +131,12 @@ class ClosedLoopConfig:
     # at the grasp posture) that moves each fingertip by it
     localise: bool = True
     localise_gain: float = 1.0  # share of the estimated offset the fingertips move by
+    # the shift never moves the thumb in towards the cap: of an offset away from the thumb
+    # only the part across the thumb's direction is followed (eleventh round: the thumb,
+    # far stronger than the fingers, pressed a cap off towards the fingers with 30-48 N
+    # against their 1-3 N when shifted after it, and turned it backwards; without the shift
+    # it lands short, the fingers make up the rest)
+    localise_spare_thumb: bool = True
     # the offset as the centre of a circle fitted through the touching tips (off: each
     # tip's shift onto a rim of the estimated radius, which ignores the pads' thickness and
     # erred by 2-4 mm across the opposition axis)
@@ -487,6 +493,8 @@ class ClosedLoopTurn:
             return
         self.centre[:2] += offset
         move = self.config.localise_gain * offset
+        if self.config.localise_spare_thumb and "th" in tips:
+            move = spare_thumb(move, tips["th"][:2] - CAP_CENTRE[:2])
         goals = {k: p + np.array([move[0], move[1], 0.0]) for k, p in tips.items()}
         # the difference of two solves, so the IK's own residual is not part of the shift
         stay = ik.solve(tips, q, iterations=30)
@@ -514,6 +522,17 @@ class ClosedLoopTurn:
             g[2] += c.release_up_mm / 1000.0
             goals[k] = g
         return ik.solve(goals, np.asarray(q, dtype=float), iterations=30)
+
+
+def spare_thumb(move: np.ndarray, thumb_dir: np.ndarray) -> np.ndarray:
+    """``move`` (x, y) without its part along ``-thumb_dir``: a shift that would carry the
+    thumb in towards the cap keeps only its part across the thumb's direction."""
+    n = float(np.linalg.norm(thumb_dir))
+    if n < 1e-9:
+        return move
+    u = thumb_dir / n
+    along = float(move @ u)
+    return move - along * u if along < 0 else move
 
 
 def _rim_offset(

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from services.controller import cap
-from services.controller.closed_loop import ClosedLoopConfig, _release_ik
+from services.controller.closed_loop import ClosedLoopConfig, _release_ik, spare_thumb
 from shared.capturn import CapTurnCycle
 from shared.scene import CAP_CENTRE
 
@@ -66,7 +66,8 @@ def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
     cap within a millimetre of its nominal centre, and the posture shift moves every
     fingertip by that estimate."""
     q = CapTurnCycle(cap_radius_cm=RADIUS).posture_at(0.5)
-    loop = closed_loop_turn(ClosedLoopConfig(localise_circle=False), radius_cm=RADIUS)
+    config = ClosedLoopConfig(localise_circle=False, localise_spare_thumb=False)
+    loop = closed_loop_turn(config, radius_cm=RADIUS)
     loop._localise(q, ALL)
     offset = loop.centre[:2] - CAP_CENTRE[:2]
     assert np.linalg.norm(offset) < 0.001, offset
@@ -75,6 +76,48 @@ def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
     before, after = ik.tip_positions(q), ik.tip_positions(q + loop._shift_q)
     for k in ("th", "ff", "mf", "rf"):
         assert np.linalg.norm(after[k][:2] - before[k][:2] - offset) < 3e-4, k
+
+
+def test_localising_a_cap_off_away_from_the_thumb_does_not_move_the_thumb_in(
+    closed_loop_turn,
+) -> None:
+    """The tips at the rim of a 2.5 cm cap, then all 2.5 mm off from the thumb's side (the
+    fingers' way, by IK): the circle through them moves by that, every finger follows the
+    estimate's part across the thumb's direction, and the thumb does not move in towards
+    the cap (with ``localise_spare_thumb`` off it does, by more than 2 mm)."""
+    ik = _release_ik()
+    q0 = CapTurnCycle(cap_radius_cm=RADIUS).posture_at(0.2)  # at the rim: room to move
+    tips = {k: v for k, v in ik.tip_positions(q0).items() if k in ALL and ALL[k]}
+    u = tips["th"][:2] - CAP_CENTRE[:2]
+    u /= np.linalg.norm(u)
+    d = -0.0025 * u
+    q = ik.solve({k: p + np.array([d[0], d[1], 0.0]) for k, p in tips.items()}, q0,
+                 iterations=60)  # fmt: skip
+    thumb_in = {}
+    for spare in (True, False):
+        found = []
+        for posture in (q0, q):
+            loop = closed_loop_turn(ClosedLoopConfig(localise_spare_thumb=spare),
+                                    radius_cm=RADIUS)  # fmt: skip
+            loop._localise(posture, ALL)
+            found.append(loop.centre[:2] - CAP_CENTRE[:2])
+        assert np.linalg.norm(found[1] - found[0] - d) < 5e-4, (found, d)
+        before, after = ik.tip_positions(q), ik.tip_positions(q + loop._shift_q)
+        moved = {k: after[k][:2] - before[k][:2] for k in tips}
+        thumb_in[spare] = -float(moved["th"] @ u)
+        expected = spare_thumb(found[1], u) if spare else found[1]
+        for k in ("ff", "mf", "rf"):
+            assert np.linalg.norm(moved[k] - expected) < 3e-4, (k, moved[k], expected)
+    assert abs(thumb_in[True]) < 3e-4 and thumb_in[False] > 2e-3, thumb_in
+
+
+def test_sparing_the_thumb_keeps_an_offset_towards_it_and_the_part_across() -> None:
+    u = np.array([-0.8, 0.6])
+    towards, across = 0.002 * u, 0.002 * np.array([0.6, 0.8])
+    assert np.allclose(spare_thumb(towards + across, u), towards + across)
+    assert np.allclose(spare_thumb(-towards + across, u), across)
+    assert np.allclose(spare_thumb(-towards, 3.0 * u), 0.0)
+    assert np.allclose(spare_thumb(across, np.zeros(2)), across)  # no thumb direction
 
 
 def test_freezing_the_touching_tips_bounds_the_grasp_s_creep(
