@@ -57,7 +57,9 @@ class ClosedLoopConfig:
     giving way (``tip_force_limit_n``, ``force_yield``), and beyond the trained radii
     turning at most ``extrapolate_max_cm`` past the border; the tips landing on the cap at
     a third of the phase's speed (``land_speed``), and with that the backward guard in every
-    phase (``guard_deg``, 4 deg; alone it turned fewer trials). Waiting, slip regrasp, the
+    phase (``guard_deg``, 4 deg; alone it turned fewer trials), firing on where the cap is
+    heading (``guard_predict_s``); the localised shift sparing the thumb
+    (``localise_spare_thumb``). Waiting, slip regrasp, the
     early release, the radius-coordinate lift and the release pause are implemented but
     off: each turned fewer trials."""
 
@@ -125,6 +127,10 @@ class ClosedLoopConfig:
     guard_resume_end: bool = True  # a guard inside the window ends the window
     guard_window_only: bool = False  # fire only inside the contact window
     max_guards: int = 6  # per turn; after that the guard is off
+    # the guard fires on where the cap will be this much later at its present (smoothed)
+    # backward speed: a cap wound back at 50-70 deg/s by the grasp's squeeze (small caps off
+    # towards the fingers) went on 1-2 deg while the tips lifted off (eleventh round)
+    guard_predict_s: float = 0.06
     # localise the cap at the grasp: the touching tips lie on its rim, so their mean
     # shift from the nominal rim (thumb side and finger side weighted alike) is the
     # bottle's offset; every commanded posture is shifted by the joint change (IK, once,
@@ -146,7 +152,7 @@ class ClosedLoopConfig:
     localise_min_cm: float = 2.0
     # the grasp: the cap this far below its best since the first contact freezes every
     # touching tip where it is, its pressing offset dropped, while the rest closes on
-    grasp_freeze_deg: float = 1.0
+    grasp_freeze_deg: float = 0.5  # (1 deg until the eleventh round)
     grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
     grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
     # a frozen tip off the cap closes on from where it is
@@ -279,6 +285,8 @@ class ClosedLoopTurn:
         self._guard: tuple | None = None  # (t, q from, q lifted) of a guard's hold
         self._guard_cap = 0.0
         self._guard_speed = math.inf
+        self._guard_prev: float | None = None
+        self._cap_vel = 0.0  # the cap's angular velocity, smoothed [rad/s]
         self.centre = CAP_CENTRE.copy()  # where the cap is believed to be
         self._shift_q: np.ndarray | None = None  # the joint change localising the cap
 
@@ -440,8 +448,13 @@ class ClosedLoopTurn:
         if self._best is None or cap_angle > self._best:  # a new best raises the floor
             self._best = cap_angle
             self._floor = max(self._floor, cap_angle - math.radians(c.guard_deg))
+        if dt > 0 and self._guard_prev is not None:
+            v = (cap_angle - self._guard_prev) / dt
+            self._cap_vel = 0.7 * self._cap_vel + 0.3 * v
+        self._guard_prev = cap_angle
         if self._guard is None:
-            if cap_angle >= self._floor or self.guards >= c.max_guards:
+            ahead = cap_angle + min(0.0, self._cap_vel) * c.guard_predict_s
+            if ahead >= self._floor or self.guards >= c.max_guards:
                 return None
             key = math.floor(self.phase - self.w_start)
             inside = _since(self.phase % 1.0, self.w_start) < self.w_len

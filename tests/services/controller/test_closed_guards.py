@@ -30,7 +30,7 @@ def _axis_mm(q: np.ndarray) -> dict[str, float]:
 def test_the_guard_lifts_the_tips_off_and_stands_still_while_the_cap_falls(
     closed_loop_turn,
 ) -> None:
-    config = ClosedLoopConfig(guard_deg=2.0, guard_resume_end=False)
+    config = ClosedLoopConfig(guard_deg=2.0, guard_resume_end=False, guard_predict_s=0.0)
     loop = closed_loop_turn(config, radius_cm=RADIUS)
     dt, t = 0.002, 0.0
     q = loop.plan.posture(loop.phase, RADIUS)  # the measured posture: on the manifold
@@ -57,6 +57,30 @@ def test_the_guard_lifts_the_tips_off_and_stands_still_while_the_cap_falls(
         t += dt
         _, phase, _ = loop.step(t, q, -math.radians(3.0), ALL)
     assert phase > held_at and loop.guards == 1
+
+
+def test_the_guard_fires_on_where_a_fast_falling_cap_is_heading(closed_loop_turn) -> None:
+    """The cap falling at 60 deg/s: with ``guard_predict_s`` (0.06 s: 3.6 deg ahead) the
+    guard fires about a degree below the cap's best; without, only once it is ``guard_deg``
+    (4) below. A cap creeping 3 deg back at 5 deg/s does not fire it."""
+    fired_at = {}
+    for predict in (0.06, 0.0):
+        loop = closed_loop_turn(ClosedLoopConfig(guard_predict_s=predict), radius_cm=RADIUS)
+        q = loop.plan.posture(loop.phase, RADIUS)
+        dt, t, cap_deg = 0.002, 0.0, 0.0
+        loop.step(t, q, 0.0, ALL)
+        while loop.guards == 0 and cap_deg > -10:
+            t += dt
+            cap_deg -= 60.0 * dt
+            loop.step(t, q, math.radians(cap_deg), ALL)
+        fired_at[predict] = -cap_deg
+    assert 0.4 < fired_at[0.06] < 1.5 and 4.0 <= fired_at[0.0] < 4.3, fired_at
+    loop = closed_loop_turn(ClosedLoopConfig(), radius_cm=RADIUS)
+    q = loop.plan.posture(loop.phase, RADIUS)
+    loop.step(0.0, q, 0.0, ALL)
+    for k in range(1, 400):
+        loop.step(0.002 * k, q, -math.radians(min(3.0, 0.01 * k)), ALL)
+    assert loop.guards == 0
 
 
 def test_localising_shifts_every_fingertip_by_the_offset_the_rim_implies(
@@ -124,7 +148,7 @@ def test_freezing_the_touching_tips_bounds_the_grasp_s_creep(
     structured_manifold, default_dataset
 ) -> None:
     """A scene whose thumb meets the off-centre cap first (seed 34: bottle 1 mm off, r 2.54):
-    closing on, it winds the cap back; frozen once the cap is 1 deg back (the default) it
+    closing on, it winds the cap back; frozen once the cap is 0.5 deg back (the default) it
     goes back less."""
     demonstrated = cap.demonstrated_degrees(default_dataset)
     settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
