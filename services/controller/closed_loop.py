@@ -126,7 +126,9 @@ class ClosedLoopConfig:
     guard_rearm_deg: float = 1.0  # after a hold the next guard fires this far below the cap
     guard_resume_end: bool = True  # a guard inside the window ends the window
     guard_window_only: bool = False  # fire only inside the contact window
-    max_guards: int = 6  # per turn; after that the guard is off
+    # per turn; after that the guard is off (6 until the eleventh round: a 1.44 cm cap that
+    # never turned used them up by the last window and then went 37 deg back in it)
+    max_guards: int = 20
     # the guard fires on where the cap will be this much later at its present (smoothed)
     # backward speed: a cap wound back at 50-70 deg/s by the grasp's squeeze (small caps off
     # towards the fingers) went on 1-2 deg while the tips lifted off (eleventh round)
