@@ -45,8 +45,9 @@ from shared.scene import CAP_CENTRE, SceneParams, build_scene, open_posture
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     """The closed loop's knobs. Defaults: what measured best on the tuning seeds
-    (``--seed 0``, 120 trials, ``--perturb default``, in process, on the manifolds of two
-    recordings; docs/controller.md): the contact window, the Cartesian release
+    (``--seed 0``, 120 trials until the ninth round, seeds 120-359 since the tenth;
+    ``--perturb default``, in process, on the manifolds of two recordings;
+    docs/controller.md): the contact window, the Cartesian release
     (``release_ik``), holding the phase while the cap falls back in the window
     (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
     was the more accurate), in the grasp freezing the tips that touch once the cap has gone
