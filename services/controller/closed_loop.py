@@ -158,6 +158,10 @@ class ClosedLoopConfig:
     grasp_freeze_deg: float = 0.5  # (1 deg until the eleventh round)
     grasp_freeze_thumb: bool = True  # the thumb too (the one that winds it back, mostly)
     grasp_unfreeze: bool = True  # only until the grip is made (the squeeze as demonstrated)
+    # and then blend onto the grip's command over this long (twelfth round; until then at
+    # once: the frozen tips jumped to the command and wound small off-centre caps back at
+    # 50-70 deg/s, 5-7 deg in all; kept frozen through the hold the grip was too weak)
+    grasp_unfreeze_s: float = 0.3
     # a frozen tip off the cap closes on from where it is
     grasp_freeze_follow: bool = True
     # the grasp's hold: the cap this far below where it stood when the hold began ends the
@@ -178,6 +182,8 @@ class ClosedLoopConfig:
     def __post_init__(self) -> None:
         if not self.land_speed > 0:  # the phase would stand still at every window's start
             raise ValueError(f"land_speed must be > 0, got {self.land_speed}")
+        if not self.grasp_unfreeze_s >= 0:
+            raise ValueError(f"grasp_unfreeze_s must be >= 0 s, got {self.grasp_unfreeze_s}")
         for name in ("land_before", "land_after"):
             if not 0 <= getattr(self, name) <= 0.5:
                 raise ValueError(f"{name} must be within 0..0.5 cycles, got {getattr(self, name)}")

@@ -261,6 +261,20 @@ class TurnRunner:
             self._tracker.offset[j] = 0.0
         return q
 
+    def _unfreeze(self, q: np.ndarray, frozen: dict[int, float], held_s: float) -> np.ndarray:
+        """The grip's command with the frozen joints blended onto it over
+        ``grasp_unfreeze_s`` from the hold's start: let go at once, they jumped to the
+        command, and the squeeze wound off-centre caps back at 50-70 deg/s."""
+        span = self.closed.grasp_unfreeze_s
+        w = 1.0 if held_s >= span else max(held_s, 0.0) / span
+        if w >= 1.0:
+            return q
+        q = np.array(q, dtype=float)
+        joints = np.fromiter(frozen, dtype=int, count=len(frozen))
+        held = np.fromiter(frozen.values(), dtype=float, count=len(frozen))
+        q[joints] = (1.0 - w) * held + w * q[joints]
+        return q
+
     # --- the procedure ---------------------------------------------------------------------------
     def run(
         self,
@@ -300,6 +314,7 @@ class TurnRunner:
         caps: list[float] = []  # cap angle of every state from the first contact on
         frozen: dict[int, float] = {}  # joint -> value held while the cap creeps back
         cap_hold: float | None = None  # the cap angle when the hold began
+        hold_t0 = math.inf  # sim time the hold began
         while True:
             state = self._state()
             if caps or any(state.touching().values()):
@@ -314,6 +329,7 @@ class TurnRunner:
                         # recorded while squeezing a few millimetres inside the rim
                         r_hold = r - self.settings.squeeze_cm
                         hold = (plan.posture(phase, r_hold), phase, r_hold)
+                        hold_t0 = state.t
                 else:
                     contact_since = None
                 if hold is None and t > plan.duration_s:
@@ -325,6 +341,8 @@ class TurnRunner:
                 q, phase, r = hold
             if closed_loop and caps and not (hold is not None and self.closed.grasp_unfreeze):
                 q = self._freeze_touching(q, state, max(caps) - caps[-1], frozen)
+            elif closed_loop and frozen:
+                q = self._unfreeze(q, frozen, state.t - hold_t0)
             self._command(state, q, "grasp", phase, r)
             if hold is not None:
                 cap_hold = caps[-1] if cap_hold is None else cap_hold

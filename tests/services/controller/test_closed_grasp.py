@@ -118,3 +118,39 @@ def test_beyond_the_border_the_turn_radius_goes_at_most_extrapolate_max_cm_out(
     assert turned["free"]["estimated_radius_cm"] == pytest.approx(r_lo)  # "this far or beyond"
     assert turned["free"]["turn_radius_cm"] < r_lo - reach  # the grasp closed deeper than that
     assert turned["bounded"]["turn_radius_cm"] == pytest.approx(r_lo - reach)
+
+
+SEED_UNFREEZE = 230  # r 2.93 cm, bottle (-2.3, -2.4) mm off: tips frozen in the grasp
+
+
+def test_the_frozen_tips_blend_onto_the_grip_s_command() -> None:
+    turn = TurnRunner(None, ControllerSettings(), closed=ClosedLoopConfig(grasp_unfreeze_s=0.3))
+    th = finger_joints("th")
+    command = np.full(24, 0.5)
+    frozen = {j: 0.2 for j in th}
+    start = turn._unfreeze(command, frozen, 0.0)
+    assert np.allclose(start[th], 0.2) and np.allclose(np.delete(start, th), 0.5)
+    assert np.allclose(turn._unfreeze(command, frozen, 0.1)[th], 0.3)  # a third of the way
+    assert np.allclose(turn._unfreeze(command, frozen, 0.3), command)
+    assert np.allclose(command, 0.5)  # the command itself is not changed
+    at_once = TurnRunner(None, ControllerSettings(), closed=ClosedLoopConfig(grasp_unfreeze_s=0))
+    assert np.allclose(at_once._unfreeze(command, frozen, 0.0), command)
+    with pytest.raises(ValueError, match="grasp_unfreeze_s"):
+        ClosedLoopConfig(grasp_unfreeze_s=-0.1)
+
+
+def test_blending_the_unfreeze_keeps_the_squeeze_from_winding_the_cap_back(
+    structured_manifold, default_dataset
+) -> None:
+    """Let go at once, the tips frozen in the grasp jump to the grip's command and the cap
+    goes 5.9 deg back; blended over 0.3 s (the default), 2.7 deg."""
+    demonstrated = cap.demonstrated_degrees(default_dataset)
+    settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
+    back = {}
+    for name, config in (("at once", ClosedLoopConfig(grasp_unfreeze_s=0.0)),
+                         ("blended", ClosedLoopConfig())):  # fmt: skip
+        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
+        trial = cap.run_trial(backend, SEED_UNFREEZE, "structured-closed", settings)
+        assert trial.error is None
+        back[name] = trial.max_backward_deg
+    assert back["at once"] > 5.0 and back["blended"] < 4.0, back
