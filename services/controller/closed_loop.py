@@ -51,8 +51,9 @@ class ClosedLoopConfig:
     (``release_ik``), holding the phase while the cap falls back in the window
     (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
     was the more accurate), in the grasp freezing the tips that touch once the cap has gone
-    1 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
-    closes on, ``grasp_freeze_follow``), ending the grasp's hold once its squeeze winds the
+    0.5 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
+    closes on, ``grasp_freeze_follow``) and then blending them onto the grip's command
+    (``grasp_unfreeze_s``), ending the grasp's hold once its squeeze winds the
     cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
     contacts (``localise``, from 2 cm), limiting each tip's pressing force, the command
     giving way (``tip_force_limit_n``, ``force_yield``), and beyond the trained radii
