@@ -94,15 +94,17 @@ class ClosedLoopConfig:
     # in the turn, a tip pressing harder than this lets its pressing offset go (decaying
     # with time constant ``force_limit_tau_s``): the thumb, stronger than the fingers, pressed an
     # off-centre cap with 12-16 N against their 0.5-1.5 N and wound it back as the fingers
-    # closed on at each window's start
-    tip_force_limit_n: float = 8.0
+    # closed on at each window's start (8 N until the twelfth round)
+    tip_force_limit_n: float = 6.0
     force_limit_tau_s: float = 0.08
     # and its command gives way towards where the tip is, from a turn radius of
     # force_yield_min_cm: the manifold's posture alone pressed the thumb into an
     # off-centre cap with 30 N, and lifting off from that dragged it back 3-5 deg a cycle
-    # (the small caps, turned at a radius extrapolated beyond the data, need the squeeze)
+    # (the small caps, turned at a radius extrapolated beyond the data, need the squeeze;
+    # 2.3 cm until the twelfth round: at 2.0-2.3 cm the thumb pressed 10-17 N against the
+    # fingers' 0.2-2 N with the bottle off away from it, and the caps turned too little)
     force_yield: bool = True
-    force_yield_min_cm: float = 2.3
+    force_yield_min_cm: float = 2.0
     # the Cartesian release: at the window's end the phase stands still while every
     # fingertip moves straight out from the cap axis (and up), by IK; then the hand
     # blends back onto the manifold's return
