@@ -143,7 +143,7 @@ def test_blending_the_unfreeze_keeps_the_squeeze_from_winding_the_cap_back(
     structured_manifold, default_dataset
 ) -> None:
     """Let go at once, the tips frozen in the grasp jump to the grip's command and the cap
-    goes 5.9 deg back; blended over 0.3 s (the default), 2.7 deg."""
+    goes 5.5 deg back; blended over 0.3 s (the default), 2.7 deg."""
     demonstrated = cap.demonstrated_degrees(default_dataset)
     settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
     back = {}
