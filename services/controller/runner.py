@@ -266,9 +266,9 @@ class TurnRunner:
         ``grasp_unfreeze_s`` from the hold's start: let go at once, they jumped to the
         command, and the squeeze wound off-centre caps back at 50-70 deg/s."""
         span = self.closed.grasp_unfreeze_s
-        w = 1.0 if held_s >= span else max(held_s, 0.0) / span
-        if w >= 1.0:
+        if held_s >= span:
             return q
+        w = max(held_s, 0.0) / span
         q = np.array(q, dtype=float)
         joints = np.fromiter(frozen, dtype=int, count=len(frozen))
         held = np.fromiter(frozen.values(), dtype=float, count=len(frozen))
