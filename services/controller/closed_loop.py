@@ -61,9 +61,10 @@ class ClosedLoopConfig:
     a third of the phase's speed (``land_speed``), and with that the backward guard in every
     phase (``guard_deg``, 4 deg; alone it turned fewer trials), firing on where the cap is
     heading (``guard_predict_s``); the localised shift sparing the thumb
-    (``localise_spare_thumb``). Waiting, slip regrasp, the
-    early release, the radius-coordinate lift and the release pause are implemented but
-    off: each turned fewer trials."""
+    (``localise_spare_thumb``); in the window, waiting and closing further while no finger
+    touches a cap that is not localised (``max_wait_s``, ``wait_fingerless``). Slip
+    regrasp, the early release, the radius-coordinate lift and the release pause are
+    implemented but off: each turned fewer trials."""
 
     window_cm: float = 0.15  # contact expected within this of the closest fingertip distance
     lift_cm: float = 0.0  # radius opened by after the contact window [cm]
@@ -75,7 +76,16 @@ class ClosedLoopConfig:
     grace: float = 0.04  # phase into the window before a missing grip counts
     close_rate_cm_s: float = 1.0  # re-closing speed while waiting for the grip
     max_close_cm: float = 0.6
-    max_wait_s: float = 0.0
+    # the contact-aware wait (on since the thirteenth round, off before): only while no
+    # finger touches, only at turn radii below wait_max_radius_cm (caps not localised, see
+    # localise_min_cm) and inside the trained ones. A small cap off towards the thumb was
+    # held by the thumb and one finger at the grasp, projected 0.2 cm too large, and the
+    # fingers never reached it in the turn; waiting wherever the grip was missing, or at
+    # extrapolated radii, wound the smallest caps back instead (468 of 480 against 472)
+    max_wait_s: float = 0.3
+    wait_fingerless: bool = True
+    wait_max_radius_cm: float = 2.0
+    wait_extrapolated: bool = False
     slip_check: float = 0.5  # share of the window after which the gain is checked
     slip_deg: float = -math.inf
     regrasp_cm: float = 0.15
@@ -404,7 +414,13 @@ class ClosedLoopTurn:
                         self.close_cm = min(c.max_close_cm, self.close_cm + c.regrasp_cm)
                         self.hold_until = t + c.regrasp_hold_s
                         advance = False
-            elif into > c.grace and self.waited_s < c.max_wait_s:
+            elif (
+                into > c.grace
+                and self.waited_s < c.max_wait_s
+                and not (c.wait_fingerless and _finger_touching(touching))
+                and self.radius_cm < c.wait_max_radius_cm
+                and (c.wait_extrapolated or self._inside_trained())
+            ):
                 # contact should be there and is not: wait, and close further
                 advance = False
                 self.waited_s += dt
@@ -446,6 +462,11 @@ class ClosedLoopTurn:
                 self._lift_off = None
         self._last_cmd = q_cmd
         return q_cmd, self.phase, r_cmd
+
+    def _inside_trained(self) -> bool:
+        """The turn radius within the trained radii (not extrapolated)."""
+        lo, hi = self.manifold.radius_range
+        return lo - 1e-6 <= self.radius_cm <= hi + 1e-6
 
     def _phase_rate(self) -> float:
         """The share of the phase's speed at this phase: ``land_speed`` around the window's
@@ -547,6 +568,10 @@ class ClosedLoopTurn:
             g[2] += c.release_up_mm / 1000.0
             goals[k] = g
         return ik.solve(goals, np.asarray(q, dtype=float), iterations=30)
+
+
+def _finger_touching(touching: dict[str, bool]) -> bool:
+    return any(on for tip, on in touching.items() if tip != "th")
 
 
 def spare_thumb(move: np.ndarray, thumb_dir: np.ndarray) -> np.ndarray:
