@@ -101,7 +101,9 @@ def test_the_force_limit_keeps_the_thumb_from_winding_the_cap_back(
     # with the grasp freeze this scene was picked with (2.5 deg): without the limit, the
     # fifth round's 1 deg freeze keeps it 2.7 deg back here; and the guard as it was then
     # (the eleventh round's look-ahead lifts the tips off before the thumb winds it past 5)
-    base = {"grasp_freeze_deg": 2.5, "guard_predict_s": 0.0}
+    # and no wait (the thirteenth round's closes the fingers on this 1.79 cm cap, and
+    # without the limit it then goes 3.7 deg back)
+    base = {"grasp_freeze_deg": 2.5, "guard_predict_s": 0.0, "max_wait_s": 0.0}
     limited = _trial(structured_manifold, default_dataset, SEED_THUMB, ClosedLoopConfig(**base))
     free = _trial(structured_manifold, default_dataset, SEED_THUMB,
                   ClosedLoopConfig(**base, tip_force_limit_n=math.inf))  # fmt: skip
