@@ -77,14 +77,14 @@ class ClosedLoopConfig:
     close_rate_cm_s: float = 1.0  # re-closing speed while waiting for the grip
     max_close_cm: float = 0.6
     # the contact-aware wait (on since the thirteenth round, off before): only while no
-    # finger touches, only at turn radii below wait_max_radius_cm (caps not localised, see
-    # localise_min_cm) and inside the trained ones. A small cap off towards the thumb was
+    # finger touches, only at turn radii below wait_max_radius_cm (None: localise_min_cm,
+    # the caps not localised) and inside the trained ones. A small cap off towards the thumb was
     # held by the thumb and one finger at the grasp, projected 0.2 cm too large, and the
     # fingers never reached it in the turn; waiting wherever the grip was missing, or at
     # extrapolated radii, wound the smallest caps back instead (468 of 480 against 472)
     max_wait_s: float = 0.3
     wait_fingerless: bool = True
-    wait_max_radius_cm: float = 2.0
+    wait_max_radius_cm: float | None = None
     wait_extrapolated: bool = False
     slip_check: float = 0.5  # share of the window after which the gain is checked
     slip_deg: float = -math.inf
@@ -418,7 +418,7 @@ class ClosedLoopTurn:
                 into > c.grace
                 and self.waited_s < c.max_wait_s
                 and not (c.wait_fingerless and _finger_touching(touching))
-                and self.radius_cm < c.wait_max_radius_cm
+                and self.radius_cm < self._wait_below_cm
                 and (c.wait_extrapolated or self._inside_trained())
             ):
                 # contact should be there and is not: wait, and close further
@@ -462,6 +462,11 @@ class ClosedLoopTurn:
                 self._lift_off = None
         self._last_cmd = q_cmd
         return q_cmd, self.phase, r_cmd
+
+    @property
+    def _wait_below_cm(self) -> float:
+        c = self.config
+        return c.localise_min_cm if c.wait_max_radius_cm is None else c.wait_max_radius_cm
 
     def _inside_trained(self) -> bool:
         """The turn radius within the trained radii (not extrapolated)."""

@@ -1,7 +1,7 @@
 """The closed loop's thirteenth-round wait (docs/controller.md, "Thirteenth round"): in the
 contact window, while no finger touches a cap that is not localised (turn radius below
-``wait_max_radius_cm``, inside the trained radii), the phase waits and the hand closes
-further, for at most ``max_wait_s``. On hand states fed to the suite's real manifold, and
+``wait_max_radius_cm``, unset ``localise_min_cm``; inside the trained radii), the phase
+waits and the hand closes further, for at most ``max_wait_s``. On hand states fed to the suite's real manifold, and
 on a seeded, perturbed in-process trial with its real physics."""
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ SEED_FINGERLESS = 342
 DT = 0.002
 
 
-def _in_window(closed_loop_turn, radius_cm: float) -> ClosedLoopTurn:
+def _in_window(closed_loop_turn, radius_cm: float, **overrides) -> ClosedLoopTurn:
     """A turn at ``radius_cm`` a tenth of a cycle into its contact window (past the grace),
     the backward guard off (the cap stands still here anyway)."""
-    config = ClosedLoopConfig(guard_deg=math.inf)
+    config = ClosedLoopConfig(guard_deg=math.inf, **overrides)
     w_start = closed_loop_turn(config, radius_cm=radius_cm).w_start
     return closed_loop_turn(config, phase0=(w_start + 0.1) % 1.0, radius_cm=radius_cm)
 
@@ -55,7 +55,7 @@ def test_the_phase_waits_and_the_hand_closes_while_no_finger_touches(closed_loop
     ("radius_cm", "touching", "why"),
     [
         (1.8, FINGER_ONLY, "a finger on the cap"),
-        (2.2, THUMB_ONLY, "a cap localised (from wait_max_radius_cm)"),
+        (2.2, THUMB_ONLY, "a cap localised (from localise_min_cm)"),
         (1.3, THUMB_ONLY, "a radius beyond the trained ones"),
     ],
 )
@@ -65,6 +65,15 @@ def test_no_wait(closed_loop_turn, radius_cm: float, touching: dict[str, bool], 
     _feed(loop, touching, 0.2)
     assert loop.waited_s == 0.0 and loop.close_cm == 0.0, why
     assert loop.phase > phase0 + 0.02, why
+
+
+def test_the_wait_s_radius_bound_follows_localise_min_cm_unless_set(closed_loop_turn) -> None:
+    assert ClosedLoopConfig().wait_max_radius_cm is None
+    for overrides, waits in (({"localise_min_cm": 1.7}, False),
+                             ({"localise_min_cm": 1.7, "wait_max_radius_cm": 1.9}, True)):  # fmt: skip
+        loop = _in_window(closed_loop_turn, 1.8, **overrides)
+        _feed(loop, THUMB_ONLY, 0.05)
+        assert (loop.waited_s > 0) is waits, overrides
 
 
 def test_waiting_turns_the_cap_the_fingers_missed(structured_manifold, default_dataset) -> None:
