@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.controller import cap
 from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn
 from services.controller.grasp_phases import find_grasp_phases
 from services.controller.policy import GraspPlan
@@ -33,3 +34,17 @@ def closed_loop_turn(structured_manifold):
         )  # fmt: skip
 
     return make
+
+
+@pytest.fixture
+def closed_trial(structured_manifold, default_dataset):
+    """A factory of one seeded, perturbed (``default``) in-process trial of the closed loop
+    on the suite's structured manifold and real physics, with ``config``'s knobs."""
+    demonstrated = cap.demonstrated_degrees(default_dataset)
+
+    def run(seed: int, config: ClosedLoopConfig, cycles: int = 1) -> cap.CapTrial:
+        settings = cap.TrialSettings(perturb="default", cycles=cycles, demonstrated=demonstrated)
+        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
+        return cap.run_trial(backend, seed, "structured-closed", settings)
+
+    return run

@@ -70,23 +70,14 @@ class _Noting(closed_loop.ClosedLoopTurn):
         return out
 
 
-def _trial(manifold, dataset, seed: int, config: ClosedLoopConfig, cycles: int = 2):
-    settings = cap.TrialSettings(perturb="default", cycles=cycles,
-                                 demonstrated=cap.demonstrated_degrees(dataset))  # fmt: skip
-    backend = cap.InProcess({"structured": manifold}, closed=config)
-    return cap.run_trial(backend, seed, "structured-closed", settings)
-
-
-def test_localising_finds_the_bottle_offset_from_the_grasp(
-    monkeypatch, structured_manifold, default_dataset
-) -> None:
+def test_localising_finds_the_bottle_offset_from_the_grasp(monkeypatch, closed_trial) -> None:
     _Noting.centres = []
     # the grasp freeze as it was when this scene was picked (2.5 deg): the fifth round's
     # 1 deg holds the tips sooner, and the circle through the same three touching tips
     # lands 1.7 mm off here (RMS over seeds 0-39: x 0.65 / y 1.22 mm against 0.61 / 1.04)
     config = ClosedLoopConfig(grasp_freeze_deg=2.5)
     monkeypatch.setattr(runner, "ClosedLoopTurn", functools.partial(_Noting, config=config))
-    trial = _trial(structured_manifold, default_dataset, SEED_OFFSET, config, cycles=1)
+    trial = closed_trial(SEED_OFFSET, config)
     assert trial.error is None
     scene = draw_perturbation(SEED_OFFSET, "default")
     truth = np.array([scene["bottle_x_mm"], scene["bottle_y_mm"]])
@@ -95,18 +86,15 @@ def test_localising_finds_the_bottle_offset_from_the_grasp(
     assert np.linalg.norm(found - truth) < 1.5, (found, truth)
 
 
-def test_the_force_limit_keeps_the_thumb_from_winding_the_cap_back(
-    structured_manifold, default_dataset
-) -> None:
+def test_the_force_limit_keeps_the_thumb_from_winding_the_cap_back(closed_trial) -> None:
     # with the grasp freeze this scene was picked with (2.5 deg): without the limit, the
     # fifth round's 1 deg freeze keeps it 2.7 deg back here; and the guard as it was then
     # (the eleventh round's look-ahead lifts the tips off before the thumb winds it past 5)
     # and no wait (the thirteenth round's closes the fingers on this 1.79 cm cap, and
     # without the limit it then goes 3.7 deg back)
     base = {"grasp_freeze_deg": 2.5, "guard_predict_s": 0.0, "max_wait_s": 0.0}
-    limited = _trial(structured_manifold, default_dataset, SEED_THUMB, ClosedLoopConfig(**base))
-    free = _trial(structured_manifold, default_dataset, SEED_THUMB,
-                  ClosedLoopConfig(**base, tip_force_limit_n=math.inf))  # fmt: skip
+    limited = closed_trial(SEED_THUMB, ClosedLoopConfig(**base), cycles=2)
+    free = closed_trial(SEED_THUMB, ClosedLoopConfig(**base, tip_force_limit_n=math.inf), cycles=2)
     assert limited.error is None and free.error is None
     assert free.max_backward_deg > cap.MAX_BACKWARD_DEG  # without it: over the line
     assert limited.max_backward_deg < cap.MAX_BACKWARD_DEG, limited

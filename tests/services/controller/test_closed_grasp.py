@@ -139,18 +139,13 @@ def test_the_frozen_tips_blend_onto_the_grip_s_command() -> None:
         ClosedLoopConfig(grasp_unfreeze_s=-0.1)
 
 
-def test_blending_the_unfreeze_keeps_the_squeeze_from_winding_the_cap_back(
-    structured_manifold, default_dataset
-) -> None:
+def test_blending_the_unfreeze_keeps_the_squeeze_from_winding_the_cap_back(closed_trial) -> None:
     """Let go at once, the tips frozen in the grasp jump to the grip's command and the cap
     goes 5.5 deg back; blended over 0.3 s (the default), 2.7 deg."""
-    demonstrated = cap.demonstrated_degrees(default_dataset)
-    settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
     back = {}
     for name, config in (("at once", ClosedLoopConfig(grasp_unfreeze_s=0.0)),
                          ("blended", ClosedLoopConfig())):  # fmt: skip
-        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
-        trial = cap.run_trial(backend, SEED_UNFREEZE, "structured-closed", settings)
+        trial = closed_trial(SEED_UNFREEZE, config)
         assert trial.error is None
         back[name] = trial.max_backward_deg
     assert back["at once"] > 5.0 and back["blended"] < 4.0, back

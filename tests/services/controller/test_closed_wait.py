@@ -10,7 +10,6 @@ import math
 
 import pytest
 
-from services.controller import cap
 from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn
 
 THUMB_ONLY = {"th": True, "ff": False, "mf": False, "rf": False, "lf": False}
@@ -76,15 +75,12 @@ def test_the_wait_s_radius_bound_follows_localise_min_cm_unless_set(closed_loop_
         assert (loop.waited_s > 0) is waits, overrides
 
 
-def test_waiting_turns_the_cap_the_fingers_missed(structured_manifold, default_dataset) -> None:
+def test_waiting_turns_the_cap_the_fingers_missed(closed_trial) -> None:
     """One cycle: without the wait the cap turns 1.9 deg of the 5.8 needed; with it 46."""
-    demonstrated = cap.demonstrated_degrees(default_dataset)
-    settings = cap.TrialSettings(perturb="default", cycles=1, demonstrated=demonstrated)
     net = {}
     for name, config in (("no wait", ClosedLoopConfig(max_wait_s=0.0)),
                          ("wait", ClosedLoopConfig())):  # fmt: skip
-        backend = cap.InProcess({"structured": structured_manifold}, closed=config)
-        trial = cap.run_trial(backend, SEED_FINGERLESS, "structured-closed", settings)
+        trial = closed_trial(SEED_FINGERLESS, config)
         assert trial.error is None
         net[name] = (trial.net_rotation_deg, trial.needed_deg, trial.max_backward_deg)
     assert net["no wait"][0] < net["no wait"][1], net  # hardly turned
