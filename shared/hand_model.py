@@ -46,6 +46,11 @@ def finger_joints(tip: str) -> list[int]:
     return [i for i, n in enumerate(JOINT_NAMES) if n.startswith(tip.upper())]
 
 
+def wrist_joints() -> list[int]:
+    """Indices of the wrist's joints in the 24-D posture."""
+    return [i for i, n in enumerate(JOINT_NAMES) if n.startswith("WR")]
+
+
 def joint_index(name: str) -> int:
     """Index of a joint in the 24-D posture; accepts ``FFJ3`` or ``robot0:FFJ3``.
 

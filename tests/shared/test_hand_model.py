@@ -158,5 +158,8 @@ def test_finger_joints_cover_every_finger_joint_once() -> None:
     assert len(joints) == len(set(joints))
     assert {hm.JOINT_NAMES[j][:2] for j in joints} == {t.upper() for t in hm.FINGERTIPS}
     assert set(joints) == {j for j, n in enumerate(hm.JOINT_NAMES) if not n.startswith("WR")}
+    # the wrist's are the rest
+    assert [hm.JOINT_NAMES[j] for j in hm.wrist_joints()] == ["WRJ1", "WRJ0"]
+    assert sorted(joints + hm.wrist_joints()) == list(range(len(hm.JOINT_NAMES)))
     with pytest.raises(ValueError, match="unknown finger"):
         hm.finger_joints("xx")
