@@ -52,8 +52,9 @@ class ClosedLoopConfig:
     (``back_hold_deg``), the grasp's own radius (re-estimation off: the grasp's projection
     was the more accurate), in the grasp freezing the tips that touch once the cap has gone
     0.5 deg back until the grip is made (``grasp_freeze_deg``; a frozen tip off the cap
-    closes on, ``grasp_freeze_follow``) and then blending them onto the grip's command
-    (``grasp_unfreeze_s``), ending the grasp's hold once its squeeze winds the
+    closes on, ``grasp_freeze_follow``; closing beyond the trained radii, the wrist's
+    tracking offset held meanwhile, ``grasp_hold_wrist``) and then blending them onto the
+    grip's command (``grasp_unfreeze_s``), ending the grasp's hold once its squeeze winds the
     cap back (``hold_back_deg``), and in the turn localising the cap from the grasp's
     contacts (``localise``, from 2 cm), limiting each tip's pressing force, the command
     giving way (``tip_force_limit_n``, ``force_yield``), and beyond the trained radii
@@ -177,6 +178,9 @@ class ClosedLoopConfig:
     grasp_unfreeze_s: float = 0.3
     # a frozen tip off the cap closes on from where it is
     grasp_freeze_follow: bool = True
+    # a tip frozen and the grasp closing beyond the trained radii: the wrist's tracking
+    # offset stands still (fourteenth round; it pressed the frozen fingers round the cap)
+    grasp_hold_wrist: bool = True
     # the grasp's hold: the cap this far below where it stood when the hold began ends the
     # hold (the turn begins) instead of letting the squeeze wind it back for settle_s
     hold_back_deg: float = 1.5

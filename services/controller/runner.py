@@ -38,11 +38,18 @@ from services.controller.policy import (
 )
 from services.controller.settings import ControllerSettings
 from shared.errors import OperationError
-from shared.hand_model import FINGERTIPS, JOINT_NAMES, clamp_to_ranges, finger_joints
+from shared.hand_model import (
+    FINGERTIPS,
+    JOINT_NAMES,
+    clamp_to_ranges,
+    finger_joints,
+    wrist_joints,
+)
 from shared.messages import HandState
 
 log = logging.getLogger("mm.controller")
 _FINGER_JOINTS = {tip: finger_joints(tip) for tip in FINGERTIPS}
+_WRIST_JOINTS = wrist_joints()
 
 
 class ControllerError(OperationError):
@@ -173,6 +180,7 @@ class TurnRunner:
         self._record = False
         self._force_t: float | None = None  # the last state the force limit saw
         self._freeze_anchor: dict[int, float] = {}  # frozen joint -> its last command
+        self._wrist_offset: np.ndarray | None = None  # the wrist's offset, held in the grasp
         self._yield = np.zeros(len(JOINT_NAMES))  # the force limit's give in the command
 
     # --- the clock -------------------------------------------------------------------------
@@ -261,6 +269,17 @@ class TurnRunner:
             self._tracker.offset[j] = 0.0
         return q
 
+    def _hold_wrist_offset(self) -> None:
+        """With a tip frozen and the grasp closing beyond the trained radii (a small or
+        off-centre cap the thumb has yet to reach), the wrist's tracking offset stands
+        still from then on (``grasp_hold_wrist``): blocked by the frozen fingers on the cap,
+        it grew towards its bound and pressed them round it."""
+        if not self.closed.grasp_hold_wrist:
+            return
+        if self._wrist_offset is None:
+            self._wrist_offset = self._tracker.offset[_WRIST_JOINTS].copy()
+        self._tracker.offset[_WRIST_JOINTS] = self._wrist_offset
+
     def _unfreeze(self, q: np.ndarray, frozen: dict[int, float], held_s: float) -> np.ndarray:
         """The grip's command with the frozen joints blended onto it over
         ``grasp_unfreeze_s`` from the hold's start: let go at once, they jumped to the
@@ -343,6 +362,8 @@ class TurnRunner:
                 q = self._freeze_touching(q, state, max(caps) - caps[-1], frozen)
             elif closed_loop and frozen:
                 q = self._unfreeze(q, frozen, state.t - hold_t0)
+            if closed_loop and frozen and r < r_lo:
+                self._hold_wrist_offset()
             self._command(state, q, "grasp", phase, r)
             if hold is not None:
                 cap_hold = caps[-1] if cap_hold is None else cap_hold

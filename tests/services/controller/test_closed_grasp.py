@@ -20,13 +20,13 @@ from services.controller.local import LocalHandLink
 from services.controller.runner import TurnRunner, grasp_hold_fall
 from services.controller.settings import ControllerSettings
 from shared import scene as sc
-from shared.hand_model import finger_joints
+from shared.hand_model import finger_joints, wrist_joints
 from shared.messages.physics import FingertipContact, HandState
 from shared.tasks.cap_turning import draw_perturbation
 
 SEED_HOLD = 32  # r 1.73 cm, bottle (2.6, 2.8) mm off: the hold's squeeze winds it back
 SEED_SMALL = 7  # r 1.42 cm, below the trained radii: the grasp closes at an extrapolated one
-WRIST = [0, 1]
+WRIST = wrist_joints()
 
 
 def _state(t: float, q: np.ndarray, forces: dict[str, float], cap_deg: float = 0.0) -> HandState:
