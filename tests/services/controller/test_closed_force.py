@@ -17,6 +17,7 @@ from shared.hand_model import finger_joints
 from shared.messages.physics import FingertipContact, HandState
 from shared.scene import CAP_CENTRE
 from shared.tasks.cap_turning import draw_perturbation
+from tests.services.controller import contacts
 
 SEED_THUMB = 25  # r 1.79 cm, bottle 1.8 mm off: the thumb winds the cap back in the turn
 SEED_OFFSET = 4  # r 2.50 cm, bottle (-2.7, -0.7) mm off
@@ -52,7 +53,7 @@ def test_the_circle_through_the_touching_tips_is_centred_on_the_cap() -> None:
     angles = {"th": 2.8, "ff": 0.6, "mf": 0.1, "rf": -0.5, "lf": -1.0}
     tips = {k: np.array([*(centre + 0.031 * np.array([np.cos(a), np.sin(a)])), 0.2])
             for k, a in angles.items()}  # fmt: skip
-    touching = {"th": True, "ff": False, "mf": True, "rf": True, "lf": False}
+    touching = contacts.touching("th", "mf", "rf")
     assert np.allclose(_circle_offset(tips, touching), centre - CAP_CENTRE[:2], atol=1e-9)
     assert _circle_offset(tips, {"th": True, "mf": True}) is None  # two points: no circle
 

@@ -16,10 +16,11 @@ from services.controller import cap
 from services.controller.closed_loop import ClosedLoopConfig, _release_ik, spare_thumb
 from shared.capturn import CapTurnCycle
 from shared.scene import CAP_CENTRE
+from tests.services.controller import contacts
 
 RADIUS = 2.5
 SEED_CREEP = 34  # the thumb meets the off-centre cap first
-ALL = {"th": True, "ff": True, "mf": True, "rf": True, "lf": False}
+ALL = contacts.touching("th", "ff", "mf", "rf")
 
 
 def _axis_mm(q: np.ndarray) -> dict[str, float]:

@@ -10,10 +10,11 @@ import pytest
 
 from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn, config_from_json
 from shared.errors import InputError
+from tests.services.controller import contacts
 
 RADIUS = 2.5
 CYCLE_S = 2.0
-ALL = {"th": True, "ff": True, "mf": True, "rf": True, "lf": False}
+ALL = contacts.touching("th", "ff", "mf", "rf")
 
 
 def _loop(closed_loop_turn, config: ClosedLoopConfig, before_window: float) -> ClosedLoopTurn:

@@ -14,6 +14,7 @@ from services.controller import cap, closed_loop, runner
 from shared.capturn import CapTurnCycle
 from shared.scene import CAP_CENTRE
 from shared.tasks.cap_turning import draw_perturbation
+from tests.services.controller import contacts
 
 SEED = 6  # a perturbed scene (bottle offset, friction, resistance, noise, latency)
 
@@ -78,7 +79,7 @@ def test_the_lift_off_posture_moves_the_tips_out_and_up() -> None:
     config = closed_loop.ClosedLoopConfig()
     q = CapTurnCycle(cap_radius_cm=2.5).posture_at(0.5)
     turn = SimpleNamespace(config=config, radius_cm=2.5)
-    touching = {"th": True, "ff": True, "mf": True, "rf": True}
+    touching = contacts.touching("th", "ff", "mf", "rf")
     lifted = closed_loop.ClosedLoopTurn._lifted(turn, q, touching)
     ik = closed_loop._release_ik()
     before, after = ik.tip_positions(q), ik.tip_positions(lifted)

@@ -11,9 +11,10 @@ import math
 import pytest
 
 from services.controller.closed_loop import ClosedLoopConfig, ClosedLoopTurn
+from tests.services.controller import contacts
 
-THUMB_ONLY = {"th": True, "ff": False, "mf": False, "rf": False, "lf": False}
-FINGER_ONLY = {"th": False, "ff": True, "mf": False, "rf": False, "lf": False}
+THUMB_ONLY = contacts.touching("th")
+FINGER_ONLY = contacts.touching("ff")
 # r 1.60 cm, bottle 2.7 mm towards the thumb: the grasp is made by the thumb and one
 # finger, projected at 1.79 cm, and at that radius the fingers miss the cap
 SEED_FINGERLESS = 342
