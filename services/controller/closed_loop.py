@@ -35,7 +35,7 @@ import numpy as np
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from services.controller.grasp_phases import fingertip_axis_distance, radius_at_phase
-from services.controller.policy import GraspPlan, opposing, smoothstep
+from services.controller.policy import GraspPlan, finger_on, opposing, smoothstep
 from shared.capturn import FINGERS as IK_TIPS
 from shared.capturn import FingertipIK
 from shared.errors import InputError
@@ -421,7 +421,7 @@ class ClosedLoopTurn:
             elif (
                 into > c.grace
                 and self.waited_s < c.max_wait_s
-                and not (c.wait_fingerless and _finger_touching(touching))
+                and not (c.wait_fingerless and finger_on(touching))
                 and self.radius_cm < self._wait_below_cm
                 and (c.wait_extrapolated or self._inside_trained())
             ):
@@ -577,10 +577,6 @@ class ClosedLoopTurn:
             g[2] += c.release_up_mm / 1000.0
             goals[k] = g
         return ik.solve(goals, np.asarray(q, dtype=float), iterations=30)
-
-
-def _finger_touching(touching: dict[str, bool]) -> bool:
-    return any(on for tip, on in touching.items() if tip != "th")
 
 
 def spare_thumb(move: np.ndarray, thumb_dir: np.ndarray) -> np.ndarray:

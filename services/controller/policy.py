@@ -35,9 +35,14 @@ def smoothstep(s: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
+def finger_on(touching: dict[str, bool]) -> bool:
+    """At least one finger (not the thumb) on the cap."""
+    return any(touching.get(f) for f in FINGERS)
+
+
 def opposing(touching: dict[str, bool]) -> bool:
     """Thumb and at least one finger on the cap (a grip that can transmit a twist)."""
-    return bool(touching.get("th")) and any(touching.get(f) for f in FINGERS)
+    return bool(touching.get("th")) and finger_on(touching)
 
 
 # --- grasp ---------------------------------------------------------------------------------
