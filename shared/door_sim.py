@@ -176,14 +176,14 @@ class DoorSim:
         return DoorState.model_construct(
             hinge=float(d.qpos[self._hinge_qpos]),
             latch=float(d.qpos[self._latch_qpos]),
-            handle=[float(v) for v in d.site_xpos[self._handle_site]],
-            palm=[float(v) for v in d.site_xpos[self._grasp_site]],
+            handle=d.site_xpos[self._handle_site].tolist(),
+            palm=d.site_xpos[self._grasp_site].tolist(),
         )
 
     def state(self) -> HandState:
         return HandState.model_construct(
             t=float(self.data.time),
-            q=[float(v) for v in self.data.qpos[:N_POSTURE]],
+            q=self.data.qpos[:N_POSTURE].tolist(),
             cap_angle=None,
             cap_velocity=None,
             contacts={},

@@ -90,12 +90,16 @@ class Blowup(OperationError):
 def check_stable(data: mujoco.MjData, warnings_seen: int) -> int:
     """The count of MuJoCo's instability warnings; :class:`Blowup` if it grew or the
     state is not finite or runs away."""
-    warnings = int(data.warning.number[_BAD_WARNINGS].sum())
+    # Called after every step request and control tick: three array reductions, the
+    # slow checks only to say what went wrong (a NaN or inf makes the max fail too).
+    number = data.warning.number.tolist()
+    warnings = sum(number[i] for i in _BAD_WARNINGS)
     if warnings != warnings_seen:
         raise Blowup(f"MuJoCo reported an instability at t={data.time:.4f} s")
-    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-        raise Blowup(f"non-finite state at t={data.time:.4f} s")
-    if np.max(np.abs(data.qvel)) > _MAX_ABS_QVEL:
+    qvel = data.qvel
+    if not (np.abs(qvel).max(initial=0.0) <= _MAX_ABS_QVEL and np.isfinite(data.qpos).all()):
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(qvel))):
+            raise Blowup(f"non-finite state at t={data.time:.4f} s")
         raise Blowup(f"joint velocity beyond {_MAX_ABS_QVEL:g} rad/s at t={data.time:.4f} s")
     return warnings
 
@@ -305,7 +309,7 @@ class HandSim:
             q = q + self._noise_rng.normal(0.0, self._noise, q.shape)
         return HandState.model_construct(
             t=float(d.time),
-            q=[float(v) for v in q],
+            q=q.tolist(),
             cap_angle=float(d.qpos[self.scene.cap_qpos]),
             cap_velocity=float(d.qvel[self.scene.cap_dof]),
             contacts=self.contacts(),

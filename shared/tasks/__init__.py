@@ -87,7 +87,7 @@ class Task:
             raise ValueError(
                 f"{self.name} posture must have shape ({self.posture_dim},), got {arr.shape}"
             )
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ValueError("posture contains NaN or infinity")
         lo = self.joint_ranges[:, 0] - tolerance
         hi = self.joint_ranges[:, 1] + tolerance
