@@ -219,8 +219,9 @@ class BehaviourCloning:
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
 
-        X = np.vstack([d.observations for d in demos])
-        Y = np.vstack([np.clip(d.actions, -1.0, 1.0) for d in demos])
+        # float32, as DAPG's own BC (PyTorch) trains: the fit's products take half the time
+        X = np.vstack([d.observations for d in demos]).astype(np.float32)
+        Y = np.vstack([np.clip(d.actions, -1.0, 1.0) for d in demos]).astype(np.float32)
         self.model = make_pipeline(
             StandardScaler(),
             MLPRegressor(hidden_layer_sizes=(256, 256), max_iter=max_iter, random_state=seed,
