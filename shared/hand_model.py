@@ -35,6 +35,15 @@ JOINT_RANGES = np.array(
     dtype=np.float64,
 )  # fmt: skip
 JOINT_RANGES.setflags(write=False)
+_JOINT_LO, _JOINT_HI = JOINT_RANGES[:, 0].copy(), JOINT_RANGES[:, 1].copy()
+
+
+def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``np.clip(x, lo, hi)`` for ``lo <= hi``, value for value (it is these two ufuncs,
+    NaN kept), without its dispatch: ~1 against ~6 us, and the control loop clips three
+    times a tick."""
+    return np.minimum(np.maximum(x, lo), hi)
+
 
 FINGERTIPS: tuple[str, ...] = ("ff", "mf", "rf", "lf", "th")
 
@@ -78,7 +87,7 @@ def _postures(q: object) -> np.ndarray:
 def clamp_to_ranges(q: np.ndarray) -> np.ndarray:
     """Clip a (..., 24) posture array to the joint ranges."""
     q = _postures(q)
-    return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    return _clip(q, _JOINT_LO, _JOINT_HI)
 
 
 # --- actuation -------------------------------------------------------------------
@@ -127,6 +136,7 @@ def _actuation_matrix() -> np.ndarray:
 ACTUATION_MATRIX = _actuation_matrix()
 ACTUATOR_RANGES = JOINT_RANGES[[JOINT_NAMES.index(n) for n in ACTUATED_JOINTS]]
 ACTUATOR_RANGES.setflags(write=False)
+_ACTUATOR_LO, _ACTUATOR_HI = ACTUATOR_RANGES[:, 0].copy(), ACTUATOR_RANGES[:, 1].copy()
 
 
 def posture_to_controls(q: np.ndarray) -> np.ndarray:
@@ -139,7 +149,7 @@ def posture_to_controls(q: np.ndarray) -> np.ndarray:
     """
     q = clamp_to_ranges(q)
     ctrl = q @ ACTUATION_MATRIX.T
-    return np.clip(ctrl, ACTUATOR_RANGES[:, 0], ACTUATOR_RANGES[:, 1])
+    return _clip(ctrl, _ACTUATOR_LO, _ACTUATOR_HI)
 
 
 def controls_to_posture(ctrl: np.ndarray) -> np.ndarray:
@@ -168,7 +178,7 @@ def couple_distal(q: np.ndarray) -> np.ndarray:
     # one gather-multiply-scatter for the four pairs (the same products as one pair at a
     # time: no J0 is another pair's J1); the demonstrator's IK calls this ~130k times
     q[..., _COUPLED_J0] = DISTAL_COUPLING * q[..., _COUPLED_J1]
-    return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    return _clip(q, _JOINT_LO, _JOINT_HI)
 
 
 def model_name(joint: str) -> str:
@@ -196,7 +206,7 @@ def validate_posture(q: object) -> np.ndarray:
     arr = np.asarray(q, dtype=np.float64)
     if arr.shape != (N_JOINTS,):
         raise ValueError(f"posture must have shape ({N_JOINTS},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError("posture contains NaN or infinity")
     return arr
 
