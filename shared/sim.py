@@ -290,12 +290,13 @@ class HandSim:
             if hits.size:
                 force: dict[str, float] = {}
                 f6 = np.zeros(6)
-                for i in hits:
-                    g1, g2 = geoms[i]
-                    tip = self._tip_of_geom.get(int(g2 if g1 == cap else g1))
+                pairs = geoms[hits]
+                others = np.where(pairs[:, 0] == cap, pairs[:, 1], pairs[:, 0]).tolist()
+                for i, other in zip(hits.tolist(), others, strict=True):
+                    tip = self._tip_of_geom.get(other)
                     if tip is None:
                         continue
-                    mujoco.mj_contactForce(self.model, d, int(i), f6)
+                    mujoco.mj_contactForce(self.model, d, i, f6)
                     force[tip] = force.get(tip, 0.0) + abs(float(f6[0]))
                 # model_construct: the values are ours and finite (step() checks them).
                 for tip, f in force.items():

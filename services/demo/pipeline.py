@@ -8,8 +8,8 @@ three stages beside them (in threads, on physics of their own):
   task waits for it, and lockstep results do not depend on timing), joined before
   the shutdown;
 * ``trials`` from the end of ``train`` (the randomised cap-turning trials, in process on
-  the stored manifolds, lockstep, at the door's lower CPU priority), joined after
-  ``figures``;
+  the stored manifolds, lockstep, at the door's lower CPU priority, on two worker
+  processes: when the door is done they take both cores), joined after ``figures``;
 * ``playback`` beside ``turn``: the open-loop playbacks step the lockstep ``rec``
   physics, the turns the real-time ``rh`` physics and the controller.
 
@@ -718,8 +718,8 @@ class Pipeline:
         plot = fig_dir / "cap-trials.png"
         s.update(0, 1, f"{cfg.cap_trials} trials per method, --perturb {cfg.cap_perturb}")
         report = json.loads(self.system.run_cli(
-            "evaluate", "--task", TASK, "--runner", "inprocess", "--trials", str(cfg.cap_trials),
-            "--seed", str(cfg.cap_seed), "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
+            "evaluate", "--task", TASK, "--runner", "inprocess", "--workers", "2",
+            "--trials", str(cfg.cap_trials), "--seed", str(cfg.cap_seed), "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
             "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
             nice=DOOR_NICE,
