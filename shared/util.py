@@ -6,6 +6,7 @@ import importlib.util
 import math
 import os
 import tempfile
+from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,19 @@ def module_exists(name: str) -> bool:
         return importlib.util.find_spec(name) is not None
     except ModuleNotFoundError:
         return False
+
+
+def share_bytecode_cache(env: MutableMapping[str, str], prefix: str | os.PathLike[str]) -> bool:
+    """Under ``PYTHONDONTWRITEBYTECODE`` nothing is compiled once and kept: every child
+    process compiles numpy, SciPy, MuJoCo, Zenoh, FastAPI and this project anew (2-3 s of
+    CPU each). Make the Python children started with ``env`` share one bytecode cache at
+    ``prefix`` instead, outside the sources and the venv, which stay as the setting wants
+    them. True if ``env`` was changed; an environment that keeps bytecode is left alone."""
+    if not env.get("PYTHONDONTWRITEBYTECODE"):
+        return False
+    del env["PYTHONDONTWRITEBYTECODE"]
+    env["PYTHONPYCACHEPREFIX"] = str(prefix)
+    return True
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:

@@ -4,18 +4,29 @@
 * ``router_endpoint``: one real Zenoh router process (the project's own,
   ``python -m services.cli.router``) on a free loopback port for the session;
 * ``router``: that endpoint, with ``MM_ROUTER_LISTEN`` / ``MM_BUS_CONNECT`` set
-  so that sessions and child processes started by the test use it.
+  so that sessions and child processes started by the test use it;
+* under ``PYTHONDONTWRITEBYTECODE`` the suite's service and CLI processes (a few hundred)
+  and this one share a bytecode cache in the temp folder instead of each compiling
+  every module anew (``shared.util.share_bytecode_cache``, as ``manifolds demo`` does).
 """
 
 from __future__ import annotations
 
 import os
+import sys
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 import shared  # noqa: F401 - the headless GL default before a test imports mujoco
+from shared.util import share_bytecode_cache
 from tests.utils import free_port, python_module
+
+_PYCACHE = Path(tempfile.gettempdir()) / f"manifolds-tests-pycache-{os.getuid()}"
+if share_bytecode_cache(os.environ, _PYCACHE):
+    sys.pycache_prefix, sys.dont_write_bytecode = str(_PYCACHE), False
 
 
 @pytest.fixture(autouse=True)

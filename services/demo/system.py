@@ -36,6 +36,7 @@ from shared.bus_access import LocalSecurity
 from shared.errors import UnavailableError
 from shared.messages.physics import Clock
 from shared.supervisor import Child, Supervisor
+from shared.util import share_bytecode_cache
 
 log = logging.getLogger("mm.demo")
 
@@ -109,13 +110,7 @@ class DemoSystem:
             # A physics that died is seen by its process; a busy one only answers late.
             MM_DATASOURCE_STEP_TIMEOUT_S="180",
         )
-        if env.get("PYTHONDONTWRITEBYTECODE"):
-            # Nothing is compiled once and kept then: each of the dozen children compiled
-            # numpy, SciPy, MuJoCo, Zenoh, FastAPI and this project anew (about 2 s of CPU
-            # each). They share one bytecode cache in the data folder instead, outside the
-            # sources and the venv, which stay as the setting wants them.
-            del env["PYTHONDONTWRITEBYTECODE"]
-            env["PYTHONPYCACHEPREFIX"] = str(self.data_dir / "pycache")
+        share_bytecode_cache(env, self.data_dir / "pycache")  # the dozen children's
         self.security = (
             LocalSecurity.prepare(self.data_dir / "secrets", "manifolds demo --secure")
             if secure
