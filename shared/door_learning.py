@@ -219,7 +219,7 @@ class BehaviourCloning:
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
 
-        # float32, as DAPG's own BC (PyTorch) trains: the fit's products take half the time
+        # float32, as DAPG's own BC (PyTorch) trains: the fit's products are the cost
         X = np.vstack([d.observations for d in demos]).astype(np.float32)
         Y = np.vstack([np.clip(d.actions, -1.0, 1.0) for d in demos]).astype(np.float32)
         self.model = make_pipeline(

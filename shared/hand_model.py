@@ -40,8 +40,8 @@ _JOINT_LO, _JOINT_HI = JOINT_RANGES[:, 0].copy(), JOINT_RANGES[:, 1].copy()
 
 def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``np.clip(x, lo, hi)`` for ``lo <= hi``, value for value (it is these two ufuncs,
-    NaN kept), without its dispatch: ~1 against ~6 us, and the control loop clips three
-    times a tick."""
+    NaN kept), without its dispatch, which on 24 values costs more than the clip (the
+    control loop clips three times a tick)."""
     return np.minimum(np.maximum(x, lo), hi)
 
 

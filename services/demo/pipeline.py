@@ -719,7 +719,8 @@ class Pipeline:
         s.update(0, 1, f"{cfg.cap_trials} trials per method, --perturb {cfg.cap_perturb}")
         report = json.loads(self.system.run_cli(
             "evaluate", "--task", TASK, "--runner", "inprocess", "--workers", "2",
-            "--trials", str(cfg.cap_trials), "--seed", str(cfg.cap_seed), "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
+            "--trials", str(cfg.cap_trials), "--seed", str(cfg.cap_seed),
+            "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
             "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
             nice=DOOR_NICE,
