@@ -90,8 +90,8 @@ class Blowup(OperationError):
 def check_stable(data: mujoco.MjData, warnings_seen: int) -> int:
     """The count of MuJoCo's instability warnings; :class:`Blowup` if it grew or the
     state is not finite or runs away."""
-    # Called after every step request and control tick: three array reductions, the
-    # slow checks only to say what went wrong (a NaN or inf makes the max fail too).
+    # Called after every step request and control tick: five numpy calls (were eight),
+    # the slow checks only to say what went wrong (a NaN or inf fails the max's test too).
     number = data.warning.number.tolist()
     warnings = sum(number[i] for i in _BAD_WARNINGS)
     if warnings != warnings_seen:
