@@ -63,6 +63,8 @@ STAGES = [
 ]  # fmt: skip
 TASK = DEFAULT_TASK  # the demo's task
 PLAYBACK_STEPS = 200  # postures per cycle asked of each model (resampled to 250 Hz)
+#: worker threads / processes of the in-process door and cap-trial evaluations (2 cores)
+INPROCESS_WORKERS = "2"
 
 
 class DemoError(OperationError):
@@ -718,7 +720,7 @@ class Pipeline:
         plot = fig_dir / "cap-trials.png"
         s.update(0, 1, f"{cfg.cap_trials} trials per method, --perturb {cfg.cap_perturb}")
         report = json.loads(self.system.run_cli(
-            "evaluate", "--task", TASK, "--runner", "inprocess", "--workers", "2",
+            "evaluate", "--task", TASK, "--runner", "inprocess", "--workers", INPROCESS_WORKERS,
             "--trials", str(cfg.cap_trials), "--seed", str(cfg.cap_seed),
             "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
@@ -757,8 +759,8 @@ class Pipeline:
         # the trials use the second core when the cap stages leave it.
         report = json.loads(system.run_cli(
             "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
-            "--seed", str(cfg.door_seed), "--runner", "inprocess", "--workers", "2", "--json",
-            "--plot", str(plot),
+            "--seed", str(cfg.door_seed), "--runner", "inprocess", "--workers", INPROCESS_WORKERS,
+            "--json", "--plot", str(plot),
             "--trajectories", str(self.data / "door-trajectories"), nice=DOOR_NICE,
         ))  # fmt: skip
         s.update(2, steps, "MP4 of a success and a failure of the manifold")

@@ -163,3 +163,16 @@ def test_finger_joints_cover_every_finger_joint_once() -> None:
     assert sorted(joints + hm.wrist_joints()) == list(range(len(hm.JOINT_NAMES)))
     with pytest.raises(ValueError, match="unknown finger"):
         hm.finger_joints("xx")
+
+
+def test_the_clamps_are_np_clip_value_for_value() -> None:
+    """The hand model clips with two ufuncs instead of np.clip (its dispatch costs more
+    than the clip on 24 values): the same bits, signed zeros and NaN included."""
+    rng = np.random.default_rng(0)
+    q = rng.normal(0.0, 1.0, (2000, hm.N_JOINTS))
+    q[0, :] = -0.0
+    q[1, 3] = np.nan
+    lo, hi = hm.JOINT_RANGES[:, 0], hm.JOINT_RANGES[:, 1]
+    assert np.array_equal(hm.clamp_to_ranges(q).view(np.int64), np.clip(q, lo, hi).view(np.int64))
+    ctrl = np.clip(np.clip(q, lo, hi) @ hm.ACTUATION_MATRIX.T, *hm.ACTUATOR_RANGES.T)
+    assert np.array_equal(hm.posture_to_controls(q).view(np.int64), ctrl.view(np.int64))
