@@ -210,10 +210,10 @@ class DoorSim:
             t=float(self.data.time),
         )
 
-    def make_renderer(self, size: tuple[int, int]) -> Any:
+    def make_renderer(self, size: tuple[int, int], *, shadows: bool = True) -> Any:
         from shared.render import ModelRenderer
 
-        return ModelRenderer(self.model, self.task.cameras, size)
+        return ModelRenderer(self.model, self.task.cameras, size, shadows=shadows)
 
 
 def render_replay(
@@ -232,8 +232,7 @@ def render_replay(
     frame takes ~5x longer with them (0.7-1.0 s against 0.13-0.17 s on a loaded 2-core
     machine), and the hand, the handle and the door's swing show as well without."""
     sim = DoorSim(DoorResetRequest(door_pos=[float(v) for v in door_pos]))
-    renderer = sim.make_renderer(size)
-    renderer.set_shadows(shadows)
+    renderer = sim.make_renderer(size, shadows=shadows)
     try:
         frames = []
         for row in np.asarray(qpos)[::every]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import io
 import os
+import threading
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -32,6 +33,9 @@ class RenderError(OperationError):
     """Rendering is unavailable or was asked for something that does not exist."""
 
 
+_BUILD_LOCK = threading.Lock()  # renderers borrow their model's visual settings to build
+
+
 class ModelRenderer:
     """An offscreen renderer bound to one MuJoCo model and its named cameras.
 
@@ -39,16 +43,45 @@ class ModelRenderer:
         model: the compiled model to draw.
         cameras: the camera names a render may ask for.
         size: (width, height) [px]; at most the model's offscreen buffer.
+        shadows: draw shadows and reflections (:meth:`set_shadows` turns them off and
+            on again); False makes a renderer that never draws them, built faster.
+
+    The GL buffers are made for ``size``, not for the model's whole offscreen buffer (the
+    door model asks for 3024 x 1680 and a 4096-texel shadow map), and without a shadow
+    map when ``shadows`` is False: the same frames, in a fraction of the memory and
+    sooner (``python -m bench.run_all render``).
     """
 
     def __init__(
-        self, model: mujoco.MjModel, cameras: Sequence[str], size: tuple[int, int] = (640, 480)
+        self,
+        model: mujoco.MjModel,
+        cameras: Sequence[str],
+        size: tuple[int, int] = (640, 480),
+        *,
+        shadows: bool = True,
     ) -> None:
         width, height = size
         self.model = model
         self.cameras = tuple(cameras)
+        buffer, quality = model.vis.global_, model.vis.quality
+        if width > buffer.offwidth or height > buffer.offheight:
+            raise RenderError(
+                f"a {width} x {height} render is larger than the model's offscreen buffer "
+                f"({buffer.offwidth} x {buffer.offheight})"
+            )
         try:
-            self._renderer = mujoco.Renderer(model, height=height, width=width)
+            # The context is sized from the model: borrow its visual settings for the
+            # build, under a lock, as other renderers of the same model may be built
+            # in other threads (a GL context's buffers are fixed when it is made).
+            with _BUILD_LOCK:
+                saved = buffer.offwidth, buffer.offheight, quality.shadowsize
+                buffer.offwidth, buffer.offheight = width, height
+                if not shadows:
+                    quality.shadowsize = 1  # never sampled: the shadow flag stays off
+                try:
+                    self._renderer = mujoco.Renderer(model, height=height, width=width)
+                finally:
+                    buffer.offwidth, buffer.offheight, quality.shadowsize = saved
         except Exception as exc:  # noqa: BLE001 - GL problems surface in many types
             raise RenderError(
                 f"cannot create an offscreen renderer (MUJOCO_GL="
@@ -56,6 +89,8 @@ class ModelRenderer:
                 "need EGL or OSMesa (apt-get install libosmesa6, MUJOCO_GL=osmesa)"
             ) from exc
         self.size = (width, height)
+        self.shadow_map = shadows
+        self.set_shadows(shadows)
 
     def render(self, data: mujoco.MjData, camera: str | None = None) -> np.ndarray:
         """RGB frame (height, width, 3) uint8 of ``data`` from a named camera (default:
@@ -67,7 +102,10 @@ class ModelRenderer:
         return self._renderer.render().copy()
 
     def set_shadows(self, on: bool) -> None:
-        """Shadows and reflections on or off: off draws a frame ~8x faster (a live view)."""
+        """Shadows and reflections on or off: off draws a frame ~8x faster (a live view).
+        RenderError if turned on in a renderer made with ``shadows=False``."""
+        if on and not self.shadow_map:
+            raise RenderError("this renderer was made without shadows (shadows=False)")
         flags = self._renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(on)
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(on)
@@ -90,8 +128,10 @@ class SceneRenderer(ModelRenderer):
         size: (width, height) [px]; at most the model's offscreen buffer (1280 x 960).
     """
 
-    def __init__(self, scene: sc.Scene, size: tuple[int, int] = (640, 480)) -> None:
-        super().__init__(scene.model, sc.CAMERAS, size)
+    def __init__(
+        self, scene: sc.Scene, size: tuple[int, int] = (640, 480), *, shadows: bool = True
+    ) -> None:
+        super().__init__(scene.model, sc.CAMERAS, size, shadows=shadows)
         self.scene = scene
 
     def render(self, data: mujoco.MjData, camera: str | None = "closeup") -> np.ndarray:
@@ -124,8 +164,7 @@ def render_postures(
         q = q[None, :]
     scene = _scene(float(cap_radius_cm))
     data = mujoco.MjData(scene.model)
-    with SceneRenderer(scene, size) as renderer:
-        renderer.set_shadows(shadows)
+    with SceneRenderer(scene, size, shadows=shadows) as renderer:
         frames = []
         for row in q:
             sc.set_posture(scene, data, row)

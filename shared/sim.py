@@ -149,10 +149,10 @@ class HandSim:
         params = sc.SceneParams.from_request(request)
         self.reset(params, None if request.q is None else np.asarray(request.q))
 
-    def make_renderer(self, size: tuple[int, int]) -> Any:
+    def make_renderer(self, size: tuple[int, int], *, shadows: bool = True) -> Any:
         from shared.render import SceneRenderer
 
-        return SceneRenderer(self.scene, size)
+        return SceneRenderer(self.scene, size, shadows=shadows)
 
     def reset(self, params: sc.SceneParams, q0: np.ndarray | None = None) -> None:
         """Rebuild the scene; the hand starts (and is held) at ``q0``."""

@@ -107,10 +107,9 @@ def _render(frames_q: np.ndarray, caps: np.ndarray, radius_cm: float, size=(240,
     key = (round(float(radius_cm), 6), tuple(size))
     if key not in _SCENES:
         scene = sc.build_scene(sc.SceneParams(cap_radius_cm=float(radius_cm)))
-        renderer = SceneRenderer(scene, size)
         # No shadows and reflections: 4-5x faster with the software GL of a headless
         # 2-core machine, and the hand and the cap's stripe stay as clear.
-        renderer.set_shadows(False)
+        renderer = SceneRenderer(scene, size, shadows=False)
         _SCENES[key] = (scene, mujoco.MjData(scene.model), renderer)
     scene, data, renderer = _SCENES[key]
     out = []

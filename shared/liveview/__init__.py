@@ -293,8 +293,7 @@ class LiveView:
                     with self._cond:
                         info, built_gen = self._info, self._info_gen
                     sim = mirror_sim(info)  # type: ignore[arg-type]
-                    renderer = sim.make_renderer(self.size)
-                    renderer.set_shadows(False)
+                    renderer = sim.make_renderer(self.size, shadows=False)
                 with self._cond:
                     state, drawn_seq = self._state, self._state_seq
                 try:

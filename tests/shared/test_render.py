@@ -6,6 +6,7 @@ import io
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from shared import render
@@ -33,3 +34,55 @@ def test_render_postures_png_and_mp4(tmp_path: Path) -> None:
     assert out.stat().st_size > 1000
     tiled = render.grid(frames, columns=2)
     assert tiled.shape[1] > 2 * 160
+
+
+def _plain_frame(model, data, camera: str, size: tuple[int, int], shadows: bool) -> np.ndarray:
+    """A frame from MuJoCo's own renderer, built for the model's whole offscreen buffer."""
+    import mujoco
+
+    width, height = size
+    with mujoco.Renderer(model, height=height, width=width) as plain:
+        plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+        plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(shadows)
+        plain.update_scene(data, camera=camera)
+        return plain.render().copy()
+
+
+def test_buffers_sized_to_the_render_draw_the_same_frames() -> None:
+    """The renderer builds its GL buffers for its own size (and without a shadow map when
+    it never draws shadows): pixel for pixel what MuJoCo's renderer draws with the model's
+    full offscreen buffer, for the cap scene and the door model, shadows on and off."""
+    import mujoco
+
+    from shared import scene as sc
+    from shared.door_sim import DoorSim
+
+    cycle = CapTurnCycle(cap_radius_cm=2.5)
+    scene = render._scene(2.5)
+    cap_data = mujoco.MjData(scene.model)
+    sc.set_posture(scene, cap_data, cycle.posture_at(0.4))
+    mujoco.mj_forward(scene.model, cap_data)
+    door = DoorSim()
+    door.step(50)
+    cases = [(scene.model, cap_data, "closeup"), (door.model, door.data, door.task.cameras[0])]
+    for model, data, camera in cases:
+        before = (model.vis.global_.offwidth, model.vis.global_.offheight,
+                  model.vis.quality.shadowsize)  # fmt: skip
+        for shadows in (True, False):
+            with render.ModelRenderer(model, [camera], (200, 150), shadows=shadows) as ours:
+                frame = ours.render(data, camera)
+            assert np.array_equal(frame, _plain_frame(model, data, camera, (200, 150), shadows))
+        after = (model.vis.global_.offwidth, model.vis.global_.offheight,
+                 model.vis.quality.shadowsize)  # fmt: skip
+        assert after == before  # the model's own settings are given back
+
+
+def test_a_renderer_without_shadows_refuses_them_and_sizes_are_checked() -> None:
+    scene = render._scene(2.5)
+    with render.SceneRenderer(scene, (160, 120), shadows=False) as r:
+        r.set_shadows(False)
+        with pytest.raises(render.RenderError, match="without shadows"):
+            r.set_shadows(True)
+    too_big = (scene.model.vis.global_.offwidth + 1, 120)
+    with pytest.raises(render.RenderError, match="larger than the model's offscreen buffer"):
+        render.SceneRenderer(scene, too_big)
