@@ -1,17 +1,18 @@
 """The demo's stages, each with a progress bar and a timing.
 
-services -> record -> train -> baseline -> turn -> figures -> shutdown -> report, with
-three stages beside them (in threads, on physics of their own):
+services -> record -> train -> baseline -> playback -> turn -> figures -> shutdown ->
+report, with two stages beside them (in threads, on physics of their own), both at the
+lowest CPU priority: nothing of the cap task waits for them, their lockstep results do
+not depend on timing, and the real-time turns get the cores they need:
 
 * ``door`` from when the services are up (its own trainer and evaluator commands, the
-  evaluation in process on the lockstep door physics, at a lower CPU priority: nothing of the cap
-  task waits for it, and lockstep results do not depend on timing), joined before
-  the shutdown;
+  evaluation in process on the lockstep door physics), joined before the shutdown;
 * ``trials`` from the end of ``train`` (the randomised cap-turning trials, in process on
-  the stored manifolds, lockstep, at the door's lower CPU priority, on two worker
-  processes: when the door is done they take both cores), joined after ``figures``;
-* ``playback`` beside ``turn``: the open-loop playbacks step the lockstep ``rec``
-  physics, the turns the real-time ``rh`` physics and the controller.
+  the stored manifolds, lockstep, on two worker processes: when the door is done they
+  take both cores), joined after ``figures``.
+
+The open-loop playbacks (the lockstep ``rec`` physics) run before the turns (the
+real-time ``rh`` physics and the controller), not beside them.
 
 Everything the run produces lives under ``<out>``: the report (``README.md``,
 ``index.html``, ``figures/``) and, under ``<out>/data/``, the working data that a
@@ -48,7 +49,7 @@ import numpy as np
 
 from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
-from services.demo.system import DOOR_NICE, REC_HAND, DemoSystem
+from services.demo.system import LOCKSTEP_NICE, REC_HAND, DemoSystem
 from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
@@ -180,10 +181,14 @@ class Pipeline:
             trials = self._beside("trials", self.stage_trials) if self.cfg.cap_trials else None
             with p.stage("baseline") as s:
                 self.stage_baseline(s)
-            playback = self._beside("playback", self.stage_playback)
+            # Before the turns, not beside them: beside, even at the lowest priority, the
+            # lockstep playbacks took the real-time controller from ~235 to ~100 commands
+            # a second and turns failed (docs/demo.md); the door and the trials leave
+            # the cores to both.
+            with p.stage("playback") as s:
+                self.stage_playback(s)
             with p.stage("turn") as s:
                 self.stage_turn(s)
-            self._join(playback)
             with p.stage("figures") as s:
                 self.stage_figures(s)
             if trials is not None:
@@ -725,7 +730,7 @@ class Pipeline:
             "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
             "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
-            nice=DOOR_NICE,
+            nice=LOCKSTEP_NICE,
         ))  # fmt: skip
         report["plot"] = plot.name
         self.results["cap_trials"] = report
@@ -745,7 +750,7 @@ class Pipeline:
         steps = 3
         s.update(0, steps, "training the door manifold: 25 human demonstrations, 100 practice")
         trained, human = json.loads(
-            system.run_cli("train", "--task", DOOR_TASK, "--json", nice=DOOR_NICE)
+            system.run_cli("train", "--task", DOOR_TASK, "--json", nice=LOCKSTEP_NICE)
         )
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
@@ -761,7 +766,7 @@ class Pipeline:
             "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
             "--seed", str(cfg.door_seed), "--runner", "inprocess", "--workers", INPROCESS_WORKERS,
             "--json", "--plot", str(plot),
-            "--trajectories", str(self.data / "door-trajectories"), nice=DOOR_NICE,
+            "--trajectories", str(self.data / "door-trajectories"), nice=LOCKSTEP_NICE,
         ))  # fmt: skip
         s.update(2, steps, "MP4 of a success and a failure of the manifold")
         videos = {}

@@ -17,9 +17,9 @@ the open-loop playback, and ``main`` (real-time clock at ``MM_PHYSICS_SPEED``, h
 so it does not compete with the recording and training for the two cores. The door
 task's ``manifolds`` commands train and evaluate it in process (``--runner inprocess``:
 the lockstep physics logic in the command, the same trials as through physics workers
-on the bus, without a round trip per env step) at a lower CPU priority
-(``DOOR_NICE``): lockstep, so their results do not depend on timing, while the
-real-time turns that may run beside them do.
+on the bus, without a round trip per env step) at the lowest CPU priority
+(``LOCKSTEP_NICE``), as do the cap trials: lockstep, so their results do not depend on
+timing, while the real-time turns that run beside them do.
 """
 
 from __future__ import annotations
@@ -50,8 +50,10 @@ def turn_hands(pairs: int) -> list[str]:
 
 
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
-#: niceness of the door's commands, beside the real-time turns (see the module doc)
-DOOR_NICE = 5
+#: niceness of the lockstep work beside the real-time turns: the door's commands and the
+#: cap trials (see the module doc). At 5 the turns' controller got ~100 of its 250
+#: commands a second beside them, and turns failed that turn alone.
+LOCKSTEP_NICE = 19
 #: who the demo itself is on a secured bus: it records, trains, turns and drives physics
 CLI_USER = "evaluation"
 

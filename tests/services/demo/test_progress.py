@@ -11,18 +11,18 @@ from services.demo.progress import Progress
 
 def test_a_background_stage_beside_a_foreground_one() -> None:
     out = io.StringIO()
-    p = Progress(["services", "turn", "playback"], stream=out, min_interval_s=60.0)
+    p = Progress(["services", "turn", "trials"], stream=out, min_interval_s=60.0)
     with p.stage("services") as s:
         s.update(1, 1, "up")
     started, release = threading.Event(), threading.Event()
 
     def beside() -> None:
-        with p.background("playback") as b:
-            b.update(0, 2, "first playback")
+        with p.background("trials") as b:
+            b.update(0, 2, "first trial")
             started.set()
             release.wait(5.0)
-            b.update(1, 2, "second playback")
-            b.note = "2 playbacks"
+            b.update(1, 2, "second trial")
+            b.note = "2 trials"
 
     thread = threading.Thread(target=beside)
     thread.start()
@@ -36,12 +36,12 @@ def test_a_background_stage_beside_a_foreground_one() -> None:
     p.close()
 
     text = out.getvalue()
-    assert "[3/3] playback" in text and "first playback" in text and "second playback" in text
+    assert "[3/3] trials" in text and "first trial" in text and "second trial" in text
     by = {t.stage: t for t in p.timings}
-    assert set(by) == {"services", "turn", "playback"}
-    assert by["playback"].background and not by["turn"].background
-    assert by["playback"].note == "2 playbacks" and by["turn"].note == "1 turn"
-    assert by["services"].start_s <= by["playback"].start_s <= by["turn"].start_s
+    assert set(by) == {"services", "turn", "trials"}
+    assert by["trials"].background and not by["turn"].background
+    assert by["trials"].note == "2 trials" and by["turn"].note == "1 turn"
+    assert by["services"].start_s <= by["trials"].start_s <= by["turn"].start_s
     assert all(t.ok and t.seconds >= 0 for t in p.timings)
 
 
