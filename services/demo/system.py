@@ -51,8 +51,9 @@ def turn_hands(pairs: int) -> list[str]:
 
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
 #: niceness of the lockstep work beside the real-time turns: the door's commands and the
-#: cap trials (see the module doc). At 5 the turns' controller got ~100 of its 250
-#: commands a second beside them, and turns failed that turn alone.
+#: cap trials (see the module doc). At 5, with the playbacks beside the turns too, the
+#: turns' controller got ~100 of its 250 commands a second and some turns failed that
+#: turn with nothing beside them (docs/demo.md).
 LOCKSTEP_NICE = 19
 #: who the demo itself is on a secured bus: it records, trains, turns and drives physics
 CLI_USER = "evaluation"
