@@ -636,6 +636,17 @@ class Pipeline:
         self.system.stop_children(children)
         reused = len(jobs) - len(todo)
         s.note = f"{len(jobs)} turns ({reused} reused), {len(jobs) - failures} turned every cycle"
+        from services.demo import report
+
+        rates = report.command_rates(self.results)
+        if rates is not None:
+            s.note += f"; {rates[0]:.0f} commands/s (median)"
+        if report.starved(self.results):
+            s.log(
+                f"the controller sent a median {rates[0]:.0f} commands a second of the "
+                f"physics' {report.CAP_TURNING.state_rate_hz:g}: the machine was short of "
+                "CPU for the real-time turns (the report says so)"
+            )
 
     # --- figures ------------------------------------------------------------------------------
     def stage_figures(self, s: Stage) -> None:

@@ -9,11 +9,17 @@ from __future__ import annotations
 
 import html
 import math
+import statistics
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from services.demo.charts import PAPER_WINDOWS
+from shared.tasks.cap_turning import SPEC as CAP_TURNING
+
+#: real-time turns whose controller sent fewer commands than this share of the physics'
+#: state rate (median over the turns) were short of CPU: the report says so
+STARVED_SHARE = 0.8
 
 # Blocks: ("h1"|"h2"|"h3", text) ("p", text) ("ul", [items]) ("table", headers, rows)
 # ("img", src, caption) ("video", src, caption) ("code", text)
@@ -315,6 +321,43 @@ def _order_note(paper_m: dict, struct_m: dict) -> str:
     )
 
 
+def command_rates(results: dict) -> tuple[float, float] | None:
+    """(median, least) commands per second of simulated time the controller sent in the
+    turns that ran; None if none ran."""
+    rates = [
+        t["command_rate_hz"]
+        for turns in results.get("turns", {}).get("methods", {}).values()
+        for t in turns
+        if not t.get("error") and t.get("command_rate_hz") is not None
+    ]
+    return (float(statistics.median(rates)), float(min(rates))) if rates else None
+
+
+def starved(results: dict) -> bool:
+    """True if the real-time turns' controller fell behind the physics (short of CPU)."""
+    rates = command_rates(results)
+    realtime = results.get("system", {}).get("turn_clock", "realtime") == "realtime"
+    return realtime and rates is not None and rates[0] < STARVED_SHARE * CAP_TURNING.state_rate_hz
+
+
+def _feed_note(results: dict) -> str:
+    rates = command_rates(results)
+    if rates is None:
+        return ""
+    text = (
+        f" The controller sent a median {rates[0]:.0f} commands a second of simulated time "
+        f"(least {rates[1]:.0f}; physics publishes {CAP_TURNING.state_rate_hz:g} states)."
+    )
+    if starved(results):
+        text += (
+            " **The machine was short of CPU for the real-time turns**: the controller fell "
+            "behind the physics, so a turn that failed here may have failed for the machine, "
+            "not for the method (`--physics-speed 2` asks for half the CPU; "
+            "`--turn-clock lockstep` does not depend on the load)."
+        )
+    return text
+
+
 def _turn_note(results: dict) -> str:
     parts = []
     for m, turns in results.get("turns", {}).get("methods", {}).items():
@@ -348,7 +391,7 @@ def blocks(results: dict) -> list[Block]:
         f"seed {ds['seed']}, {ds['demonstrator_version']} "
         f"({'reused' if ds['reused'] else 'recorded in this run'}; sha256 {ds['sha256'][:12]}). "
         f"Turns: {results['turns']['cycles']} cycles per radius, physics "
-        f"{_turn_clock(results['system'])}. Open-loop playback: "
+        f"{_turn_clock(results['system'])}.{_feed_note(results)} Open-loop playback: "
         f"{results['playback']['cycles']} cycles.",
     ))  # fmt: skip
     out.append(("h2", "Headline: grasp, estimate the radius, turn"))
