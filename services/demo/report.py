@@ -18,8 +18,10 @@ from services.demo.charts import PAPER_WINDOWS
 from shared.tasks.cap_turning import SPEC as CAP_TURNING
 
 #: real-time turns whose controller sent fewer commands than this share of the physics'
-#: state rate (median over the turns) were short of CPU: the report says so
-STARVED_SHARE = 0.8
+#: state rate (median over the turns) were short of CPU: the report says so. Measured in
+#: full demos on 2 cores: medians of 104-110 a second (of 250) with 1-4 of 18 turns
+#: failed, 189-244 with 0-1 (README, "Again on 2026-12-24").
+STARVED_SHARE = 0.6
 
 # Blocks: ("h1"|"h2"|"h3", text) ("p", text) ("ul", [items]) ("table", headers, rows)
 # ("img", src, caption) ("video", src, caption) ("code", text)
