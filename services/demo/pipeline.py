@@ -49,7 +49,7 @@ import numpy as np
 
 from services.demo.config import FIG5_RADII, DemoConfig
 from services.demo.progress import Progress, Stage
-from services.demo.system import LOCKSTEP_NICE, REC_HAND, DemoSystem
+from services.demo.system import LOCKSTEP_PRIORITY, REC_HAND, DemoSystem
 from shared.errors import OperationError
 from shared.keys import DEFAULT_TASK
 from shared.tasks.cap_turning import CYCLE_S, TURNED_DEG
@@ -741,7 +741,7 @@ class Pipeline:
             "--perturb", cfg.cap_perturb, "--cycles", str(cfg.cycles),
             "--manifold", self.base_name, "--dataset", str(self.data / "dataset.npz"),
             "--trials-file", str(self.data / "cap-trials.json"), "--plot", str(plot), "--json",
-            nice=LOCKSTEP_NICE,
+            priority=LOCKSTEP_PRIORITY,
         ))  # fmt: skip
         report["plot"] = plot.name
         self.results["cap_trials"] = report
@@ -761,7 +761,7 @@ class Pipeline:
         steps = 3
         s.update(0, steps, "training the door manifold: 25 human demonstrations, 100 practice")
         trained, human = json.loads(
-            system.run_cli("train", "--task", DOOR_TASK, "--json", nice=LOCKSTEP_NICE)
+            system.run_cli("train", "--task", DOOR_TASK, "--json", priority=LOCKSTEP_PRIORITY)
         )
         s.log(
             f"door manifold v{trained['version']}: leave-one-demonstration-out "
@@ -777,7 +777,7 @@ class Pipeline:
             "evaluate", "--task", DOOR_TASK, "--trials", str(cfg.door_trials),
             "--seed", str(cfg.door_seed), "--runner", "inprocess", "--workers", INPROCESS_WORKERS,
             "--json", "--plot", str(plot),
-            "--trajectories", str(self.data / "door-trajectories"), nice=LOCKSTEP_NICE,
+            "--trajectories", str(self.data / "door-trajectories"), priority=LOCKSTEP_PRIORITY,
         ))  # fmt: skip
         s.update(2, steps, "MP4 of a success and a failure of the manifold")
         videos = {}

@@ -18,18 +18,21 @@ so it does not compete with the recording and training for the two cores. The do
 task's ``manifolds`` commands train and evaluate it in process (``--runner inprocess``:
 the lockstep physics logic in the command, the same trials as through physics workers
 on the bus, without a round trip per env step) at the lowest CPU priority
-(``LOCKSTEP_NICE``), as do the cap trials: lockstep, so their results do not depend on
+(``LOCKSTEP_PRIORITY``), as do the cap trials: lockstep, so their results do not depend on
 timing, while the real-time turns that run beside them do.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 from shared.bus_access import LocalSecurity
@@ -50,11 +53,41 @@ def turn_hands(pairs: int) -> list[str]:
 
 
 LEASE_MS = 5000  # Zenoh link lease of the demo's bus (see __init__)
-#: niceness of the lockstep work beside the real-time turns: the door's commands and the
-#: cap trials (see the module doc). At 5, with the playbacks beside the turns too, the
+
+
+@dataclass(frozen=True)
+class Priority:
+    """How a command's process is scheduled: its niceness, and whether it runs in Linux's
+    idle scheduling class (SCHED_IDLE: only when no other process wants the core), where
+    ``chrt`` can put it there (elsewhere the niceness alone)."""
+
+    nice: int = 0
+    idle: bool = False
+
+    def prefix(self) -> list[str]:
+        idle = list(_idle_class_prefix()) if self.idle else []
+        return [*idle, "nice", "-n", str(self.nice)] if self.nice else idle
+
+
+@functools.cache
+def _idle_class_prefix() -> tuple[str, ...]:
+    """``chrt --idle 0`` if it works here (Linux's util-linux; a container may forbid it)."""
+    chrt = shutil.which("chrt")
+    if chrt is None:
+        return ()
+    try:
+        probe = subprocess.run([chrt, "--idle", "0", "true"], capture_output=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return ()
+    return (chrt, "--idle", "0") if probe.returncode == 0 else ()
+
+
+#: the lockstep work beside the real-time turns: the door's commands and the cap trials
+#: (see the module doc). At niceness 5, with the playbacks beside the turns too, the
 #: turns' controller got ~100 of its 250 commands a second and some turns failed that
-#: turn with nothing beside them (docs/demo.md).
-LOCKSTEP_NICE = 19
+#: turn with nothing beside them; at 19 the median was 186-206, in the idle class 216-224
+#: (docs/demo.md).
+LOCKSTEP_PRIORITY = Priority(nice=19, idle=True)
 #: who the demo itself is on a secured bus: it records, trains, turns and drives physics
 CLI_USER = "evaluation"
 
@@ -183,13 +216,13 @@ class DemoSystem:
             ]  # fmt: skip
         return hands, children
 
-    def run_cli(self, *args: str, timeout_s: float = 1800.0, nice: int = 0) -> str:
+    def run_cli(
+        self, *args: str, timeout_s: float = 1800.0, priority: Priority = Priority()
+    ) -> str:
         """``manifolds <args>`` against this system; its stdout (ChildError if it fails).
 
         Thread-safe; :meth:`stop` terminates the commands still running."""
-        argv = [sys.executable, "-m", "services.cli", *args]
-        if nice:
-            argv = ["nice", "-n", str(nice), *argv]
+        argv = [*priority.prefix(), sys.executable, "-m", "services.cli", *args]
         with self._lock:
             if self._stopping:
                 raise ChildError(f"manifolds {args[0]}: the demo system is stopping")

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from services.demo.config import DemoConfig
-from services.demo.system import ChildError, DemoSystem
+from services.demo.system import ChildError, DemoSystem, Priority, _idle_class_prefix
 
 
 def _wait(predicate, timeout_s: float = 60.0) -> None:
@@ -23,13 +23,13 @@ def _wait(predicate, timeout_s: float = 60.0) -> None:
         time.sleep(0.05)
 
 
-def test_a_command_runs_niced_and_stop_terminates_it(tmp_path) -> None:
+def test_a_command_runs_at_its_priority_and_stop_terminates_it(tmp_path) -> None:
     system = DemoSystem(tmp_path, physics_speed=1.0)
     errors: list[BaseException] = []
 
     def run() -> None:
         try:  # `manifolds router` on the system's port: runs until stopped
-            system.run_cli("router", nice=5)
+            system.run_cli("router", priority=Priority(nice=5, idle=True))
         except ChildError as exc:
             errors.append(exc)
 
@@ -38,6 +38,8 @@ def test_a_command_runs_niced_and_stop_terminates_it(tmp_path) -> None:
     _wait(lambda: system._commands)
     (proc,) = system._commands
     assert os.getpriority(os.PRIO_PROCESS, proc.pid) >= 5
+    if _idle_class_prefix():  # Linux with a chrt that may use the idle class
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_IDLE
     system.stop()
     thread.join(30.0)
     assert not thread.is_alive()
@@ -109,3 +111,10 @@ def test_the_turn_clock_is_checked_and_quick_turns_in_lockstep() -> None:
     assert DemoConfig.make(quick=True, turn_clock="realtime").turn_clock == "realtime"
     with pytest.raises(ValueError, match="turn clock must be one of realtime, lockstep"):
         DemoConfig.make(turn_clock="wallclock")
+
+
+def test_priority_prefixes() -> None:
+    assert Priority().prefix() == []
+    assert Priority(nice=19).prefix() == ["nice", "-n", "19"]
+    idle = Priority(nice=19, idle=True).prefix()
+    assert idle[-3:] == ["nice", "-n", "19"] and idle[:-3] == list(_idle_class_prefix())
