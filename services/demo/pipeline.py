@@ -564,6 +564,7 @@ class Pipeline:
 
     # --- turn ------------------------------------------------------------------------------------
     def stage_turn(self, s: Stage) -> None:
+        from services.demo import report
         from shared.bus import BusError
         from shared.controller_client import turn
         from shared.messages.controller import TurnRequest
@@ -636,8 +637,6 @@ class Pipeline:
         self.system.stop_children(children)
         reused = len(jobs) - len(todo)
         s.note = f"{len(jobs)} turns ({reused} reused), {len(jobs) - failures} turned every cycle"
-        from services.demo import report
-
         rates = report.command_rates(self.results)
         if rates is not None:
             s.note += f"; {rates[0]:.0f} commands/s (median)"

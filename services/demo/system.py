@@ -173,10 +173,8 @@ class DemoSystem:
             f.write(line + "\n")
 
     def _child(self, name: str, module: str, service: str | None, instance: str = "main",
-               nice: int = 0, **env: str) -> Child:  # fmt: skip
+               **env: str) -> Child:  # fmt: skip
         argv = [sys.executable, "-m", module]
-        if nice:
-            argv = ["nice", "-n", str(nice), *argv]  # nice execs: the same process id
         return Child(
             name, argv, service=service, instance=instance, env=env or None, sink=self._sink,
         )  # fmt: skip
